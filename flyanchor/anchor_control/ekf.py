@@ -1,0 +1,541 @@
+"""Flying-anchor EKF: fuses CubiX's camera detection of a drone with the drone's own visual odometry.
+
+Frames
+------
+* ``world`` — CubiX's world frame (z up). The camera detection ``p̂_anchor`` arrives here [m].
+* ``odom`` — the drone's visual-odometry frame; origin and heading are (approximately) the take-off
+  pose on the helipad, i.e. the helipad's ``init`` frame ``T_world_init``, but the exact offset is
+  unknown and drifts.
+* The chain is ``p_odom = T(φ) p_world + u`` and ``ṗ_odom = T(φ) ṗ_world``, with ``T = yaw_matrix``.
+  ``T(φ)`` maps world vectors into odom, so a heading turns as ``yaw_odom = yaw_world + φ``.
+
+State ``x`` (11,), exactly the paper's ordering:
+
+====== ===================== ===========================================================
+index  symbol                meaning
+====== ===================== ===========================================================
+0:3    p_anchor              anchor position [m; world]
+3:6    ṗ_anchor              anchor velocity [m/s; world]
+6      anchorθodom           yaw of the odom frame seen from the anchor [rad] (= −θ_odom)
+7:10   odom u                translation of the world→odom map [m; odom]
+10     odom φ                yaw of the world→odom map [rad]
+====== ===================== ===========================================================
+
+Observation ``z`` (10,): camera ``p̂_anchor`` [m; world] (rows 0:3), odom position [m; odom]
+(3:6), odom velocity [m/s; odom] (6:9), odom yaw θ_anchor [rad; odom] (9), with
+
+``h(x) = [p; T(φ) p + u; T(φ) ṗ; −anchorθodom]``  and ``H = ∂h/∂x`` (analytic, :func:`jacobian_h`).
+
+The anchor's world yaw is not a state: ``yaw_world = θ_odom − φ = −anchorθodom − φ``
+(:func:`yaw_world`); it is what rotates a world-frame controller output into the body frame.
+
+Motion / noise model
+--------------------
+``F = [[I3, Δt I3, 0(3×5)], [0(8×3), I8]]`` (constant velocity, static θ, u, φ). Process noise is
+``G Q Gᵀ`` with ``G`` (11×8) = blockdiag([Δt²/2 I3; Δt I3], 1, I3, 1) and
+``Q = diag(σ_a² I3, σ_θ² Δt, σ_u² Δt I3, σ_φ² Δt)``: a white acceleration held constant over each
+prediction step (σ_a [m/s²]) drives p and v; θ, u and φ are random walks with densities σ_θ
+[rad/√s], σ_u [m/√s] (the odometry position drift) and σ_φ [rad/√s] (odometry heading drift).
+
+Update
+------
+``e = z − h(x)`` (odom-yaw residual wrapped to [−π, π)), ``S = R + H P Hᵀ``, ``K = P Hᵀ S⁻¹``
+(computed with a linear solve), ``x ← x + K e``. The covariance uses the Joseph form
+``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (algebraically the corrected ``(I − K H) P`` of the paper,
+whose text drops the parentheses, but it keeps ``P`` symmetric positive semi-definite), then ``P``
+is symmetrised and the angle states are wrapped. When only one source has data the corresponding
+rows of ``h``, ``H`` and ``R`` are used: camera rows 0:3, odometry rows 3:10, or all 10.
+
+Gating (so several drones can be observed at once): the first camera detection is accepted only
+within ``c_anchor_m`` of the ``init`` frame's z axis (and not below the pad); afterwards only within
+``c_anchor_m`` of the current estimate ``p``. Among several detections a filter takes the nearest one
+that passes its gate (:meth:`AnchorEkf.select_observation`); :func:`assign_observations` resolves
+several filters jointly with a unique assignment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
+
+from flyanchor.frames import wrap_angle, yaw_matrix, yaw_matrix_derivative, yaw_of_rotation
+from flyanchor.validate import check_covariance, check_points, check_positive, check_transform, check_vector
+
+__all__ = [
+    "AnchorEkfConfig",
+    "AnchorOdometry",
+    "OdometryLike",
+    "AnchorEkf",
+    "UpdateKind",
+    "h",
+    "jacobian_h",
+    "yaw_world",
+    "assign_observations",
+    "STATE_DIM",
+    "OBS_DIM",
+]
+
+STATE_DIM = 11
+OBS_DIM = 10
+# State indices.
+IP = slice(0, 3)
+IV = slice(3, 6)
+ITHETA = 6
+IU = slice(7, 10)
+IPHI = 10
+# Observation row blocks.
+ROWS_CAMERA = slice(0, 3)
+ROWS_ODOM = slice(3, 10)
+ROWS_ALL = slice(0, 10)
+
+UpdateKind = Literal["none", "init", "camera", "odom", "both"]
+
+
+class AnchorEkfConfig(BaseModel):
+    """Parameters of :class:`AnchorEkf` (SI units; σ are one standard deviation)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    c_anchor_m: float = Field(
+        0.3, gt=0.0, description="Gate radius c_anchor [m]: first detection within this of the init z axis, "
+        "later ones within this of the estimated position."
+    )
+    init_gate_min_height_m: float = Field(
+        0.0, description="Smallest height [m] along the init frame's z axis at which a first detection is "
+        "accepted (0: not below the pad)."
+    )
+    accel_sigma_mps2: float = Field(
+        1.0, gt=0.0, description="σ_a [m/s²] of the white acceleration held constant over each predict step."
+    )
+    theta_rw_sigma_rad_per_sqrt_s: float = Field(
+        0.05, ge=0.0, description="Random-walk density of anchorθodom [rad/√s] (drone yaw changes)."
+    )
+    u_rw_sigma_m_per_sqrt_s: float = Field(
+        0.01, ge=0.0, description="Random-walk density of odom u [m/√s] (odometry position drift)."
+    )
+    phi_rw_sigma_rad_per_sqrt_s: float = Field(
+        0.002, ge=0.0, description="Random-walk density of odom φ [rad/√s] (odometry heading drift)."
+    )
+    camera_sigma_m: float = Field(0.02, gt=0.0, description="σ of the camera detection p̂_anchor [m; world], per axis.")
+    odom_p_sigma_m: float = Field(0.02, gt=0.0, description="σ of the odometry position [m; odom], per axis.")
+    odom_v_sigma_mps: float = Field(0.05, gt=0.0, description="σ of the odometry velocity [m/s; odom], per axis.")
+    odom_theta_sigma_rad: float = Field(0.01, gt=0.0, description="σ of the odometry yaw θ_anchor [rad].")
+    init_sigma_p_m: float = Field(0.03, gt=0.0, description="Initial σ of p_anchor [m; world], per axis.")
+    init_sigma_v_mps: float = Field(0.1, gt=0.0, description="Initial σ of ṗ_anchor [m/s; world], per axis.")
+    init_sigma_theta_rad: float = Field(0.05, gt=0.0, description="Initial σ of anchorθodom [rad].")
+    init_sigma_odom_origin_m: float = Field(
+        0.1, gt=0.0, description="Prior σ [m; world] of the odom origin about the init frame origin, per axis."
+    )
+    init_sigma_odom_yaw_rad: float = Field(
+        0.1, gt=0.0, description="Prior σ [rad] of the odom heading about the init frame's yaw."
+    )
+
+
+class OdometryLike(Protocol):
+    """Anything carrying one odometry message (e.g. :class:`AnchorOdometry`)."""
+
+    p_odom: NDArray[np.float64]
+    v_odom: NDArray[np.float64]
+    yaw_odom: float
+
+
+@dataclass(frozen=True)
+class AnchorOdometry:
+    """One visual-odometry message: ``p_odom`` (3,) [m; odom], ``v_odom`` (3,) [m/s; odom], ``yaw_odom`` [rad; odom]."""
+
+    p_odom: NDArray[np.float64]
+    v_odom: NDArray[np.float64]
+    yaw_odom: float
+
+    @classmethod
+    def from_quaternion(cls, p_odom: ArrayLike, v_odom: ArrayLike, q_odom_xyzw: ArrayLike) -> AnchorOdometry:
+        """Build from the odometry orientation quaternion (x, y, z, w); yaw is its x-axis heading."""
+        q = check_vector("q_odom_xyzw", q_odom_xyzw, 4)
+        return cls(np.asarray(p_odom, dtype=np.float64), np.asarray(v_odom, dtype=np.float64),
+                   yaw_of_rotation(Rotation.from_quat(q)))
+
+
+def _check_state(x: ArrayLike) -> NDArray[np.float64]:
+    return check_vector("x", x, STATE_DIM)
+
+
+def h(x: ArrayLike) -> NDArray[np.float64]:
+    """Observation function h(x) (10,) for state ``x`` (11,); see the module docstring."""
+    x = _check_state(x)
+    T = yaw_matrix(float(x[IPHI]))
+    z = np.empty(OBS_DIM)
+    z[0:3] = x[IP]
+    z[3:6] = T @ x[IP] + x[IU]
+    z[6:9] = T @ x[IV]
+    z[9] = -x[ITHETA]
+    return z
+
+
+def _fill_jacobian(H: NDArray[np.float64], x: NDArray[np.float64], T: NDArray[np.float64],
+                   dT: NDArray[np.float64]) -> None:
+    """Write the state-dependent entries of H (10, 11) in place (constant entries must be set already)."""
+    H[3:6, 0:3] = T
+    H[3:6, IPHI] = dT @ x[IP]
+    H[6:9, 3:6] = T
+    H[6:9, IPHI] = dT @ x[IV]
+
+
+def _constant_jacobian() -> NDArray[np.float64]:
+    H = np.zeros((OBS_DIM, STATE_DIM))
+    H[0:3, 0:3] = np.eye(3)
+    H[3:6, 7:10] = np.eye(3)
+    H[9, ITHETA] = -1.0
+    return H
+
+
+def jacobian_h(x: ArrayLike) -> NDArray[np.float64]:
+    """Analytic Jacobian H = ∂h/∂x (10, 11) at state ``x`` (11,)."""
+    x = _check_state(x)
+    phi = float(x[IPHI])
+    H = _constant_jacobian()
+    _fill_jacobian(H, x, yaw_matrix(phi), yaw_matrix_derivative(phi))
+    return H
+
+
+def yaw_world(x: ArrayLike) -> float:
+    """Anchor yaw in the world frame [rad], ``θ_odom − φ = −anchorθodom − φ``, wrapped to [−π, π)."""
+    x = _check_state(x)
+    return float(wrap_angle(-float(x[ITHETA]) - float(x[IPHI])))
+
+
+def _check_finite_vec3(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """Fast path of :func:`check_vector` for (3,) inputs in the hot loop (same errors)."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (3,) and math.isfinite(float(a @ a)):
+        return a
+    return check_vector(name, value, 3)
+
+
+class AnchorEkf:
+    """EKF of one flying anchor (one instance per drone). See the module docstring for the model.
+
+    Construct with the helipad's ``T_world_init`` (4, 4). The filter initialises itself once it has an
+    accepted camera detection (near the init z axis) and an odometry message; until then
+    :meth:`predict` is a no-op and :attr:`initialized` is False.
+    """
+
+    def __init__(self, T_world_init: ArrayLike, config: AnchorEkfConfig | None = None) -> None:
+        self.config = config if config is not None else AnchorEkfConfig()
+        c = self.config
+        self.T_world_init: NDArray[np.float64] = check_transform("T_world_init", T_world_init).copy()
+        self._init_origin_world = self.T_world_init[:3, 3].copy()
+        self._init_z_world = self.T_world_init[:3, 2].copy()
+        self._init_yaw_world = yaw_of_rotation(Rotation.from_matrix(self.T_world_init[:3, :3]))
+
+        self._x = np.zeros(STATE_DIM)
+        self._P = np.eye(STATE_DIM)
+        self._initialized = False
+        self._pending_camera: NDArray[np.float64] | None = None
+        self._pending_odom: NDArray[np.float64] | None = None  # (7,) p_odom, v_odom, yaw
+
+        self._H = _constant_jacobian()
+        self._z = np.empty(OBS_DIM)
+        self._hx = np.empty(OBS_DIM)
+        self._r_diag = np.array(
+            [c.camera_sigma_m**2] * 3 + [c.odom_p_sigma_m**2] * 3 + [c.odom_v_sigma_mps**2] * 3
+            + [c.odom_theta_sigma_rad**2]
+        )  # diagonal of R (10,)
+        self._I = np.eye(STATE_DIM)
+        self._rhs = {m: np.empty((m, STATE_DIM + 1)) for m in (3, 7, 10)}
+        self._Qd_dt = -1.0
+        self._Qd = np.zeros((STATE_DIM, STATE_DIM))
+        self._c_anchor = c.c_anchor_m
+
+        self.last_nis: float | None = None
+        self.last_innovation: NDArray[np.float64] | None = None
+        self.last_update: UpdateKind = "none"
+        self.n_camera_accepted = 0
+        self.n_camera_rejected = 0
+
+    # -- read access -------------------------------------------------------------------------------
+    @property
+    def initialized(self) -> bool:
+        """Whether the state has been initialised."""
+        return self._initialized
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """Copy of the state (11,)."""
+        return self._x.copy()
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """Copy of the covariance (11, 11)."""
+        return self._P.copy()
+
+    @property
+    def p_world(self) -> NDArray[np.float64]:
+        """Estimated anchor position (3,) [m; world]."""
+        return self._x[IP].copy()
+
+    @property
+    def v_world(self) -> NDArray[np.float64]:
+        """Estimated anchor velocity (3,) [m/s; world]."""
+        return self._x[IV].copy()
+
+    @property
+    def u_odom(self) -> NDArray[np.float64]:
+        """Estimated odom translation u (3,) [m; odom]."""
+        return self._x[IU].copy()
+
+    @property
+    def phi(self) -> float:
+        """Estimated odom yaw offset φ [rad]."""
+        return float(self._x[IPHI])
+
+    @property
+    def yaw_world(self) -> float:
+        """Estimated anchor yaw in the world frame [rad] (see :func:`yaw_world`)."""
+        return yaw_world(self._x)
+
+    def set_state(self, x: ArrayLike, P: ArrayLike) -> None:
+        """Overwrite state (11,) and covariance (11, 11) and mark the filter initialised (tests, restarts)."""
+        self._x = _check_state(x).copy()
+        self._P = check_covariance("P", P, STATE_DIM).copy()
+        for i in (ITHETA, IPHI):
+            if not -math.pi <= self._x[i] < math.pi:
+                self._x[i] = wrap_angle(float(self._x[i]))
+        self._initialized = True
+
+    # -- gating ------------------------------------------------------------------------------------
+    def init_axis_distance(self, p_world: NDArray[np.float64]) -> float:
+        """Distance [m] of ``p_world`` (3,) to the init frame's z axis; ``inf`` below the minimum height."""
+        d = p_world - self._init_origin_world
+        along = float(d @ self._init_z_world)
+        if along < self.config.init_gate_min_height_m:
+            return math.inf
+        perp = d - along * self._init_z_world
+        return math.sqrt(float(perp @ perp))
+
+    def gate_distance(self, p_world: ArrayLike) -> float:
+        """Gate distance [m] of a camera detection (3,) [m; world]: to the init z axis before
+        initialisation, to the estimate afterwards."""
+        p = _check_finite_vec3("camera_p_world", p_world)
+        return self._gate_distance(p)
+
+    def _gate_distance(self, p: NDArray[np.float64]) -> float:
+        if not self._initialized:
+            return self.init_axis_distance(p)
+        d = p - self._x[IP]
+        return math.sqrt(float(d @ d))
+
+    def accepts(self, p_world: ArrayLike) -> bool:
+        """Whether a camera detection (3,) [m; world] passes this filter's gate."""
+        return self.gate_distance(p_world) <= self._c_anchor
+
+    def select_observation(self, candidates: ArrayLike) -> int | None:
+        """Index of the nearest candidate (M, 3) [m; world] that passes the gate, or None."""
+        cand = check_points("candidates", candidates)
+        if cand.shape[0] == 0:
+            return None
+        if self._initialized:
+            d = np.linalg.norm(cand - self._x[IP], axis=1)
+        else:
+            d = np.array([self.init_axis_distance(c) for c in cand])
+        i = int(np.argmin(d))
+        return i if d[i] <= self._c_anchor else None
+
+    # -- prediction --------------------------------------------------------------------------------
+    def process_noise(self, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(G (11, 8), Q (8, 8))`` for a step of ``dt`` [s] (see the module docstring)."""
+        c = self.config
+        G = np.zeros((STATE_DIM, 8))
+        G[0:3, 0:3] = 0.5 * dt * dt * np.eye(3)
+        G[3:6, 0:3] = dt * np.eye(3)
+        G[6:11, 3:8] = np.eye(5)
+        Q = np.diag(
+            [c.accel_sigma_mps2**2] * 3 + [c.theta_rw_sigma_rad_per_sqrt_s**2 * dt]
+            + [c.u_rw_sigma_m_per_sqrt_s**2 * dt] * 3 + [c.phi_rw_sigma_rad_per_sqrt_s**2 * dt]
+        )
+        return G, Q
+
+    def transition_matrix(self, dt: float) -> NDArray[np.float64]:
+        """The paper's F (11, 11) for a step of ``dt`` [s]."""
+        F = np.eye(STATE_DIM)
+        F[0, 3] = F[1, 4] = F[2, 5] = dt
+        return F
+
+    def predict(self, dt: float) -> None:
+        """``x ← F x``, ``P ← F P Fᵀ + G Q Gᵀ`` for ``dt`` [s] ≥ 0 (no-op before initialisation)."""
+        dt = check_positive("dt", dt, allow_zero=True)
+        if not self._initialized or dt == 0.0:
+            return
+        x, P = self._x, self._P
+        x[IP] += dt * x[IV]
+        # F P Fᵀ with F = I + dt·E (E copies v into p): rows then columns, in place.
+        P[0:3, :] += dt * P[3:6, :]
+        P[:, 0:3] += dt * P[:, 3:6]
+        if dt != self._Qd_dt:
+            G, Q = self.process_noise(dt)
+            self._Qd = G @ Q @ G.T
+            self._Qd_dt = dt
+        P += self._Qd
+
+    # -- update ------------------------------------------------------------------------------------
+    def _initialise(self, p_cam: NDArray[np.float64], odom7: NDArray[np.float64]) -> None:
+        c = self.config
+        phi0 = float(wrap_angle(-self._init_yaw_world))
+        T0 = yaw_matrix(phi0)
+        dT0 = yaw_matrix_derivative(phi0)
+        x = np.zeros(STATE_DIM)
+        x[IP] = p_cam
+        x[IV] = T0.T @ odom7[3:6]
+        x[ITHETA] = wrap_angle(-float(odom7[6]))
+        x[IU] = -T0 @ self._init_origin_world
+        x[IPHI] = phi0
+        P = np.zeros((STATE_DIM, STATE_DIM))
+        P[IP, IP] = c.init_sigma_p_m**2 * np.eye(3)
+        P[IV, IV] = c.init_sigma_v_mps**2 * np.eye(3)
+        P[ITHETA, ITHETA] = c.init_sigma_theta_rad**2
+        # Prior on (u, φ) from the odom origin o ~ N(p_init, σo² I) and odom heading ~ N(yaw_init, σψ²):
+        # φ = −ψ, u = −T(φ) o  ⇒  δu ≈ −T δo − (dT p_init) δφ.
+        s_phi2 = c.init_sigma_odom_yaw_rad**2
+        j = dT0 @ self._init_origin_world
+        P[IU, IU] = c.init_sigma_odom_origin_m**2 * np.eye(3) + s_phi2 * np.outer(j, j)
+        P[IU, IPHI] = -s_phi2 * j
+        P[IPHI, IU] = -s_phi2 * j
+        P[IPHI, IPHI] = s_phi2
+        self._x, self._P = x, P
+        self._initialized = True
+
+    def update(self, camera_p_world: ArrayLike | None = None, odom: OdometryLike | None = None,
+               *, gate: bool = True) -> UpdateKind:
+        """Fuse a camera detection (3,) [m; world] and/or an odometry message.
+
+        The camera detection is dropped when it fails the gate (``gate=False`` skips the check).
+        Returns what was done: "init", "camera", "odom", "both" or "none".
+        """
+        cam = None if camera_p_world is None else _check_finite_vec3("camera_p_world", camera_p_world)
+        od = None if odom is None else self._check_odom(odom)
+        if cam is not None and gate:
+            if self._gate_distance(cam) <= self._c_anchor:
+                self.n_camera_accepted += 1
+            else:
+                self.n_camera_rejected += 1
+                cam = None
+        if not self._initialized:
+            if cam is not None:
+                self._pending_camera = cam
+            if od is not None:
+                self._pending_odom = od
+            if self._pending_camera is not None and self._pending_odom is not None:
+                self._initialise(self._pending_camera, self._pending_odom)
+                self._pending_camera = self._pending_odom = None
+                self.last_update = "init"
+                return "init"
+            self.last_update = "none"
+            return "none"
+        if cam is None and od is None:
+            self.last_update = "none"
+            return "none"
+        z = self._z
+        if cam is not None:
+            z[0:3] = cam
+        if od is not None:
+            z[3:10] = od
+        rows = ROWS_ALL if (cam is not None and od is not None) else (ROWS_CAMERA if cam is not None else ROWS_ODOM)
+        self._correct(rows, od is not None)
+        kind: UpdateKind = "both" if rows is ROWS_ALL else ("camera" if rows is ROWS_CAMERA else "odom")
+        self.last_update = kind
+        return kind
+
+    @staticmethod
+    def _check_odom(odom: OdometryLike) -> NDArray[np.float64]:
+        out = np.empty(7)
+        try:
+            out[0:3] = _check_finite_vec3("odom.p_odom", odom.p_odom)
+            out[3:6] = _check_finite_vec3("odom.v_odom", odom.v_odom)
+            yaw = odom.yaw_odom
+        except AttributeError:
+            raise ValueError(f"odom must carry p_odom, v_odom and yaw_odom, got {odom!r}") from None
+        try:
+            yaw_f = float(yaw)
+        except (TypeError, ValueError):
+            raise ValueError(f"odom.yaw_odom must be a number, got {yaw!r}") from None
+        if not math.isfinite(yaw_f):
+            raise ValueError(f"odom.yaw_odom must be finite, got {yaw!r}")
+        out[6] = yaw_f
+        return out
+
+    def _correct(self, rows: slice, has_odom: bool) -> None:
+        x, P, H = self._x, self._P, self._H
+        T = yaw_matrix(float(x[IPHI]))
+        H[3:6, 0:3] = T
+        H[6:9, 3:6] = T
+        # h(x) is linear in every state but φ, and H's first 10 columns are exactly those
+        # coefficients, so h(x) = H[:, :10] x[:10] (same as :func:`h`).
+        hx = H[:, :IPHI] @ x[:IPHI]
+        # φ column: ∂(T(φ) a)/∂φ = dT a = ẑ × (T a) (same as yaw_matrix_derivative(φ) @ a).
+        tp0, tp1 = hx[3] - x[7], hx[4] - x[8]
+        H[3, IPHI] = -tp1
+        H[4, IPHI] = tp0
+        H[6, IPHI] = -hx[7]
+        H[7, IPHI] = hx[6]
+        e = self._z[rows] - hx[rows]
+        if has_odom:
+            y = e[-1]
+            e[-1] = (y + math.pi) % (2.0 * math.pi) - math.pi
+        Hs = H[rows]
+        r = self._r_diag[rows]
+        PHt = P @ Hs.T  # (11, m)
+        S = Hs @ PHt
+        S.flat[:: e.shape[0] + 1] += r
+        m = e.shape[0]
+        rhs = self._rhs[m]
+        rhs[:, :STATE_DIM] = PHt.T
+        rhs[:, STATE_DIM] = e
+        sol = np.linalg.solve(S, rhs)  # [Kᵀ | S⁻¹ e]
+        Kt = sol[:, :STATE_DIM]
+        s_inv_e = sol[:, STATE_DIM]
+        x += PHt @ s_inv_e
+        A = self._I - Kt.T @ Hs
+        P_new = A @ P @ A.T + (Kt.T * r) @ Kt
+        self._P = 0.5 * (P_new + P_new.T)
+        for i in (ITHETA, IPHI):  # wrap only when outside [-π, π), so in-range values stay bit-exact
+            if not -math.pi <= x[i] < math.pi:
+                x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
+        self.last_nis = float(e @ s_inv_e)
+        self.last_innovation = e.copy()
+
+    def tick(self, dt: float, camera_p_world: ArrayLike | None = None,
+             odom: OdometryLike | None = None) -> UpdateKind:
+        """:meth:`predict` by ``dt`` [s], then :meth:`update` with whatever arrived."""
+        self.predict(dt)
+        return self.update(camera_p_world, odom)
+
+
+def assign_observations(filters: Sequence[AnchorEkf], candidates: ArrayLike) -> list[int | None]:
+    """Jointly assign camera detections (M, 3) [m; world] to filters, each detection at most once.
+
+    Minimises the summed gate distance over pairs that pass each filter's gate
+    (:func:`scipy.optimize.linear_sum_assignment`). Returns, per filter, a candidate index or None.
+    """
+    cand = check_points("candidates", candidates)
+    n, m = len(filters), cand.shape[0]
+    out: list[int | None] = [None] * n
+    if n == 0 or m == 0:
+        return out
+    big = 1e9
+    cost = np.full((n, m), big)
+    for i, f in enumerate(filters):
+        for j in range(m):
+            d = f._gate_distance(cand[j])
+            if d <= f.config.c_anchor_m:
+                cost[i, j] = d
+    rows, cols = linear_sum_assignment(cost)
+    for i, j in zip(rows, cols):
+        if cost[i, j] < big:
+            out[int(i)] = int(j)
+    return out

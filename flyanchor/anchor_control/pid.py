@@ -1,0 +1,223 @@
+"""Position controller of one flying anchor: world-frame PID → body-frame velocity → Tello rc.
+
+Following the paper, the fused anchor position ``p_world`` is driven to the waypoint and the fused
+velocity to zero: per world axis
+
+    u = Kp·(p_ref - p) + I - Kd·ṗ,        I = Ki·∫(p_ref - p) dt        [m/s; world]
+
+The derivative term acts on the fused velocity (never on a differentiated position error, so a
+waypoint switch causes no derivative kick). The integral is stored as its contribution to ``u``
+[m/s], clamped per axis to ``integral_limit_mps``, and protected against wind-up while ``u``
+saturates (conditional integration or back-calculation). The command vector is limited in norm to
+``max_speed_mps``, rotated into the drone's body frame by its fused yaw (body x forward, y left,
+z up; roll and pitch assumed ≈ 0), and only then converted to Tello rc units by
+:func:`velocity_body_to_rc`. Yaw is held by a P loop on the wrapped yaw error.
+
+One :class:`AnchorPid` per drone: all state lives in the instance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from flyanchor.frames import wrap_angle, yaw_matrix
+from flyanchor.validate import check_positive, check_vector
+
+#: Largest Tello rc magnitude.
+RC_MAX = 100
+
+Gain3 = tuple[float, float, float]
+
+
+class PidConfig(BaseModel):
+    """Gains and limits of :class:`AnchorPid`. Gains are per world axis (x, y, z)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kp_xyz: Gain3 = Field((1.0, 1.0, 1.2), description="Proportional gain [(m/s)/m = 1/s] per world axis.")
+    ki_xyz: Gain3 = Field((0.15, 0.15, 0.2), description="Integral gain [(m/s)/(m·s) = 1/s²] per world axis.")
+    kd_xyz: Gain3 = Field((0.2, 0.2, 0.2), description="Velocity-damping gain [(m/s)/(m/s) = 1] per world axis; D = -Kd·ṗ.")
+    integral_limit_mps: float = Field(0.2, ge=0.0, description="Clamp of each axis' integral contribution |I| [m/s].")
+    anti_windup: Literal["conditional", "back_calculation", "none"] = Field(
+        "conditional",
+        description="While the command saturates: 'conditional' stops integrating axes that push further into "
+        "saturation, 'back_calculation' bleeds the integral by kaw·(u_sat - u), 'none' only clamps.",
+    )
+    kaw_per_s: float = Field(2.0, ge=0.0, description="Back-calculation gain [1/s] (used with anti_windup='back_calculation').")
+    max_speed_mps: float = Field(0.5, gt=0.0, description="Limit on the norm of the world velocity command [m/s].")
+    v_at_rc100_mps: float = Field(1.0, gt=0.0, description="Body velocity [m/s] the drone flies at rc = ±100 (calibration).")
+    kp_yaw_per_s: float = Field(1.0, ge=0.0, description="Yaw P gain [(rad/s)/rad].")
+    max_yaw_rate_rad_s: float = Field(1.0, gt=0.0, description="Limit on the yaw-rate command [rad/s].")
+    yaw_rate_at_rc100_rad_s: float = Field(
+        math.radians(100.0), gt=0.0, description="Yaw rate [rad/s] at rc d = ±100 (calibration)."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> "PidConfig":
+        for name in ("kp_xyz", "ki_xyz", "kd_xyz"):
+            g = getattr(self, name)
+            if not all(math.isfinite(v) and v >= 0.0 for v in g):
+                raise ValueError(f"{name} must be finite and >= 0, got {g!r}")
+        if self.max_speed_mps > self.v_at_rc100_mps:
+            raise ValueError(
+                f"max_speed_mps must not exceed v_at_rc100_mps ({self.v_at_rc100_mps!r}) so rc never clips "
+                f"behind the controller's back, got {self.max_speed_mps!r}"
+            )
+        if self.max_yaw_rate_rad_s > self.yaw_rate_at_rc100_rad_s:
+            raise ValueError(
+                f"max_yaw_rate_rad_s must not exceed yaw_rate_at_rc100_rad_s ({self.yaw_rate_at_rc100_rad_s!r}), "
+                f"got {self.max_yaw_rate_rad_s!r}"
+            )
+        return self
+
+
+@dataclass(frozen=True)
+class AnchorCommand:
+    """One controller output.
+
+    v_world_mps: (3,) velocity command [m/s; world] after the speed limit.
+    v_body_mps: (3,) the same in the drone body frame [m/s; body: x forward, y left, z up].
+    yaw_rate_rad_s: yaw-rate command [rad/s], + counter-clockwise seen from above (about world z).
+    rc: Tello ``(a, b, c, d)`` ints in -100..100 (a +right, b +forward, c +up, d +clockwise).
+    saturated: True when the speed limit was active this step.
+    """
+
+    v_world_mps: NDArray[np.float64]
+    v_body_mps: NDArray[np.float64]
+    yaw_rate_rad_s: float
+    rc: tuple[int, int, int, int]
+    saturated: bool
+
+
+def _rc_scale(value: float, full_scale: float) -> int:
+    return int(max(-RC_MAX, min(RC_MAX, round(value / full_scale * RC_MAX))))
+
+
+def velocity_body_to_rc(
+    v_body_mps: ArrayLike,
+    yaw_rate_rad_s: float,
+    v_at_rc100_mps: float,
+    yaw_rate_at_rc100_rad_s: float,
+) -> tuple[int, int, int, int]:
+    """Body velocity (3,) [m/s; body: x forward, y left, z up] and yaw rate [rad/s, +CCW] → Tello rc.
+
+    Returns ints ``(a, b, c, d)`` clamped to -100..100: a = left/right (+right, so a ∝ -v_y),
+    b = forward/backward (+forward ∝ v_x), c = up/down (+up ∝ v_z), d = yaw (+clockwise ∝ -rate).
+    Each is ``round(value / full_scale · 100)``.
+    """
+    v = check_vector("v_body_mps", v_body_mps, 3)
+    rate = float(yaw_rate_rad_s)
+    if not math.isfinite(rate):
+        raise ValueError(f"yaw_rate_rad_s must be finite, got {yaw_rate_rad_s!r}")
+    s = check_positive("v_at_rc100_mps", v_at_rc100_mps)
+    sy = check_positive("yaw_rate_at_rc100_rad_s", yaw_rate_at_rc100_rad_s)
+    return (_rc_scale(-v[1], s), _rc_scale(v[0], s), _rc_scale(v[2], s), _rc_scale(-rate, sy))
+
+
+def rc_to_velocity_body(
+    rc: tuple[int, int, int, int] | ArrayLike,
+    v_at_rc100_mps: float,
+    yaw_rate_at_rc100_rad_s: float,
+) -> tuple[NDArray[np.float64], float]:
+    """Inverse of :func:`velocity_body_to_rc` (up to rounding): rc (a, b, c, d) → (v_body (3,) [m/s], yaw rate [rad/s, +CCW])."""
+    r = check_vector("rc", rc, 4)
+    if np.any(np.abs(r) > RC_MAX):
+        raise ValueError(f"rc values must lie in [-{RC_MAX}, {RC_MAX}], got {r}")
+    s = check_positive("v_at_rc100_mps", v_at_rc100_mps) / RC_MAX
+    sy = check_positive("yaw_rate_at_rc100_rad_s", yaw_rate_at_rc100_rad_s) / RC_MAX
+    return np.array([r[1] * s, -r[0] * s, r[2] * s]), float(-r[3] * sy)
+
+
+def world_to_body_velocity(v_world_mps: ArrayLike, yaw_world_rad: float) -> NDArray[np.float64]:
+    """Rotate a velocity (3,) [m/s; world] into the yaw-only body frame: ``yaw_matrix(yaw).T @ v``."""
+    return yaw_matrix(float(yaw_world_rad)).T @ check_vector("v_world_mps", v_world_mps, 3)
+
+
+class AnchorPid:
+    """World-frame PID for one drone; see the module docstring. Not thread-shared: one per drone."""
+
+    def __init__(self, config: PidConfig | None = None) -> None:
+        self.config = config if config is not None else PidConfig()
+        c = self.config
+        self._kp = np.array(c.kp_xyz)
+        self._ki = np.array(c.ki_xyz)
+        self._kd = np.array(c.kd_xyz)
+        self._integral_mps = np.zeros(3)
+
+    @property
+    def integral_mps(self) -> NDArray[np.float64]:
+        """Current integral contribution (3,) [m/s; world] (a copy)."""
+        return self._integral_mps.copy()
+
+    def reset(self) -> None:
+        """Clear the integral (e.g. on a new flight or after a long pause)."""
+        self._integral_mps[:] = 0.0
+
+    def step(
+        self,
+        p_world: ArrayLike,
+        v_world: ArrayLike,
+        p_world_ref: ArrayLike,
+        yaw_world_rad: float,
+        dt_s: float,
+        yaw_world_ref_rad: float | None = None,
+    ) -> AnchorCommand:
+        """One control step.
+
+        p_world (3,) [m; world] and v_world (3,) [m/s; world]: fused anchor state; p_world_ref (3,)
+        [m; world]: waypoint; yaw_world_rad [rad]: fused yaw; dt_s [s]: time since the last step;
+        yaw_world_ref_rad [rad]: yaw to hold, or None for no yaw command.
+        """
+        p = check_vector("p_world", p_world, 3)
+        v = check_vector("v_world", v_world, 3)
+        ref = check_vector("p_world_ref", p_world_ref, 3)
+        yaw = float(yaw_world_rad)
+        if not math.isfinite(yaw):
+            raise ValueError(f"yaw_world_rad must be finite, got {yaw_world_rad!r}")
+        dt = check_positive("dt_s", dt_s)
+        c = self.config
+
+        e = ref - p
+        u = self._kp * e + self._integral_mps - self._kd * v
+        speed = float(np.linalg.norm(u))
+        saturated = speed > c.max_speed_mps
+        u_sat = u * (c.max_speed_mps / speed) if saturated else u
+
+        if c.anti_windup == "back_calculation":
+            self._integral_mps += dt * (self._ki * e + c.kaw_per_s * (u_sat - u))
+        elif c.anti_windup == "conditional" and saturated:
+            grow = e * u > 0.0  # integrating these axes would push deeper into saturation
+            self._integral_mps += np.where(grow, 0.0, dt * self._ki * e)
+        else:
+            self._integral_mps += dt * self._ki * e
+        np.clip(self._integral_mps, -c.integral_limit_mps, c.integral_limit_mps, out=self._integral_mps)
+
+        if yaw_world_ref_rad is None:
+            rate = 0.0
+        else:
+            yaw_ref = float(yaw_world_ref_rad)
+            if not math.isfinite(yaw_ref):
+                raise ValueError(f"yaw_world_ref_rad must be finite, got {yaw_world_ref_rad!r}")
+            rate = c.kp_yaw_per_s * float(wrap_angle(yaw_ref - yaw))
+            rate = max(-c.max_yaw_rate_rad_s, min(c.max_yaw_rate_rad_s, rate))
+
+        v_body = yaw_matrix(yaw).T @ u_sat
+        rc = velocity_body_to_rc(v_body, rate, c.v_at_rc100_mps, c.yaw_rate_at_rc100_rad_s)
+        return AnchorCommand(v_world_mps=u_sat, v_body_mps=v_body, yaw_rate_rad_s=rate, rc=rc, saturated=saturated)
+
+
+__all__ = [
+    "RC_MAX",
+    "AnchorCommand",
+    "AnchorPid",
+    "PidConfig",
+    "rc_to_velocity_body",
+    "velocity_body_to_rc",
+    "world_to_body_velocity",
+]

@@ -1,0 +1,97 @@
+"""Waypoint sequencing: which waypoint the anchor controller should head for.
+
+The paper's anchor visits the waypoints ``j = 0..N-1`` in ascending order, heading from its current
+position to waypoint ``j`` until it gets there, then to ``j + 1``. :class:`WaypointSequencer` keeps
+only the index; it has no clock, so it is pure given the sequence of (position, velocity) updates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from flyanchor.validate import check_points, check_positive, check_vector
+
+
+class WaypointSequencer:
+    """Ordered waypoint follower over ``path_world`` (N, 3) [m; world].
+
+    A waypoint counts as reached when the fused anchor position lies within ``reach_radius_m`` [m]
+    of it and, if ``max_reach_speed_mps`` [m/s] is given, the fused speed is below that too. Only the
+    *current* waypoint is ever tested, and the index advances by at most one per :meth:`update`, so
+    being close to a later waypoint never skips the ones before it. After the last waypoint is
+    reached :attr:`done` is True and :meth:`update` keeps returning the last waypoint (hover there).
+    """
+
+    def __init__(
+        self,
+        path_world: ArrayLike,
+        reach_radius_m: float,
+        max_reach_speed_mps: float | None = None,
+    ) -> None:
+        pts = check_points("path_world", path_world)
+        if len(pts) == 0:
+            raise ValueError("path_world must contain at least one waypoint, got shape (0, 3)")
+        self._path_world: NDArray[np.float64] = pts.copy()
+        self._path_world.setflags(write=False)
+        self._reach_radius_m = check_positive("reach_radius_m", reach_radius_m)
+        self._max_reach_speed_mps = (
+            None if max_reach_speed_mps is None else check_positive("max_reach_speed_mps", max_reach_speed_mps)
+        )
+        self._index = 0
+        self._done = False
+
+    @property
+    def path_world(self) -> NDArray[np.float64]:
+        """Waypoints (N, 3) [m; world], read-only."""
+        return self._path_world
+
+    @property
+    def index(self) -> int:
+        """Index j of the waypoint currently headed for (stays N-1 once done)."""
+        return self._index
+
+    @property
+    def done(self) -> bool:
+        """True once the last waypoint has been reached."""
+        return self._done
+
+    @property
+    def n_waypoints(self) -> int:
+        """Number N of waypoints."""
+        return len(self._path_world)
+
+    @property
+    def current_waypoint(self) -> NDArray[np.float64]:
+        """Waypoint (3,) [m; world] currently headed for (a copy)."""
+        return self._path_world[self._index].copy()
+
+    def is_reached(self, p_world: ArrayLike, v_world: ArrayLike | None = None) -> bool:
+        """Whether the current waypoint counts as reached from ``p_world`` (3,) [m; world] and
+        ``v_world`` (3,) [m/s; world]; the velocity is required when a speed threshold is set."""
+        p = check_vector("p_world", p_world, 3)
+        if float(np.linalg.norm(p - self._path_world[self._index])) > self._reach_radius_m:
+            return False
+        if self._max_reach_speed_mps is None:
+            return True
+        if v_world is None:
+            raise ValueError("v_world is required when max_reach_speed_mps is set, got None")
+        v = check_vector("v_world", v_world, 3)
+        return float(np.linalg.norm(v)) <= self._max_reach_speed_mps
+
+    def update(self, p_world: ArrayLike, v_world: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Advance if the current waypoint is reached; return the waypoint (3,) [m; world] to head for."""
+        if not self._done and self.is_reached(p_world, v_world):
+            if self._index + 1 < len(self._path_world):
+                self._index += 1
+            else:
+                self._done = True
+        return self.current_waypoint
+
+    def reset(self) -> None:
+        """Start over at waypoint 0."""
+        self._index = 0
+        self._done = False
+
+
+__all__ = ["WaypointSequencer"]

@@ -1,0 +1,331 @@
+r"""Tying path for a flying anchor: six waypoints that wrap the wire once around a bar and cross it.
+
+Target frame (from recognition): origin on the bar's axis, ``y`` along the bar, ``z`` perpendicular
+to the bar in the vertical plane (up), ``x = y × z`` pointing toward the robot. The robot and its
+wire exit are on the ``+x`` side, below or level with the bar.
+
+Design
+------
+All flight happens on a square "tube" of half-side ``a`` around the bar axis, where
+
+    a = diameter/2 + clearance_m + drone_radius_m          [m]
+
+Every straight side of the square lies at distance exactly ``a`` from the axis and every corner at
+``a·√2``, so no point of the polyline comes closer than ``diameter/2 + clearance_m`` (plus the
+drone's own half-size) to the axis. Side view, seen from -y (x to the right, z up, bar axis out of
+the page)::
+
+                  z ^        0   (0 is 4 raised by approach_height_m)
+                    |        :
+          1, 5  +---|---+  4         0 -> 1  over the top to the far side
+                |   |   |            1 -> 2  down the far side (-x)
+         -------|---O---|------> x   2 -> 3  under the bar back to the near side (+x)
+                |   |   |            3 -> 4  up the near side: one full turn
+             2  +---|---+  3         4 -> 5  over the top again, stop behind/above
+                            \
+                             \  wire from the robot's exit (+x, below)
+
+Front view, seen from the robot (+x looking along -x, y to the right, z up)::
+
+          z ^    0,1 . . . . . . . . . . 4,5     0, 1, 2, 3 at y = -s/2
+            |     :                   .          4, 5       at y = +s/2
+       =====|=====+==============.============  bar (axis along y)
+            |     :\        .
+            |     : X  .                  X: segment 3 -> 4 passes in front of
+            |     3  \                       the first wire segment
+            |         \
+            |          * exit             first wire: exit -> bar at y = -s/2
+            +-----------------------------------> y
+
+Waypoints 0..3 lie at ``y = -s/2`` and 4..5 at ``y = +s/2`` with ``s = crossing_offset_m``. The
+segment 3 → 4 climbs the near face diagonally along ``y`` and therefore passes *in front of* the
+first wire segment (exit → bar), so the wire crosses itself. When the winch then tensions the wire,
+the last loop (over the top towards 5) pulls the drone back onto the bar and the anchor hook on top
+of the drone catches on that crossing. Reflecting the whole path ``y → -y`` (``mirror=True``) gives
+an equally valid knot; :func:`choose_mirror` picks the side that makes the crossing happen for a
+given wire exit (the wire must come from the side the second pass moves toward).
+
+The planner is feed-forward; the paper's multiple-wire failure came from a wire that had not been
+paid out far enough to hang freely, which defeated the crossing. :func:`check_wire_budget` therefore
+checks the wire needed to follow the path against the paid-out length and the winch capacity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from flyanchor.frames import invert_transform, transform_points
+from flyanchor.validate import check_in_range, check_points, check_positive, check_transform, check_vector
+
+#: Number of waypoints of the tying path (j = 0..5, as in the paper).
+N_WAYPOINTS = 6
+
+
+class TyingPlanConfig(BaseModel):
+    """Parameters of the tying path. All lengths in metres."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    clearance_m: float = Field(0.10, gt=0.0, le=2.0, description="Free gap kept between the bar surface and the drone's hull [m].")
+    drone_radius_m: float = Field(0.12, ge=0.0, le=1.0, description="Half-size of the drone including propeller guards [m].")
+    crossing_offset_m: float = Field(0.30, gt=0.0, le=3.0, description="Shift along the bar (y) between the first and second pass, which makes the wire cross itself [m].")
+    approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
+    mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
+
+
+def tube_half_side_m(diameter_m: float, config: TyingPlanConfig) -> float:
+    """Half-side ``a`` [m] of the square the drone's centre flies on: diameter/2 + clearance + drone radius."""
+    d = check_positive("diameter_m", diameter_m)
+    return 0.5 * d + config.clearance_m + config.drone_radius_m
+
+
+def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
+    """Waypoints (6, 3) [m; target frame] for tying the wire around a bar of diameter ``diameter_m`` [m]."""
+    cfg = config if config is not None else TyingPlanConfig()
+    a = tube_half_side_m(diameter_m, cfg)
+    s = 0.5 * cfg.crossing_offset_m
+    h = cfg.approach_height_m
+    path = np.array(
+        [
+            [+a, -s, +a + h],  # 0: near side (+x), above, first-pass y
+            [-a, -s, +a],  # 1: over the top to the far side
+            [-a, -s, -a],  # 2: far side (-x), below
+            [+a, -s, -a],  # 3: under the bar back to the near side: one turn
+            [+a, +s, +a],  # 4: up the near side, shifted along y: crosses the first wire segment
+            [-a, +s, +a],  # 5: over the top again, hover behind/above; tension pulls the hook onto the crossing
+        ]
+    )
+    return mirror_path_target(path) if cfg.mirror else path
+
+
+def mirror_path_target(path_target: ArrayLike) -> NDArray[np.float64]:
+    """Reflect points (N, 3) [m; target frame] about the target XZ plane (y → -y)."""
+    pts = check_points("path_target", path_target).copy()
+    pts[:, 1] *= -1.0
+    return pts
+
+
+def plan_tying_path_world(
+    T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None
+) -> NDArray[np.float64]:
+    """Waypoints (6, 3) [m; world] of :func:`plan_tying_path_target` mapped by ``T_world_target`` (4, 4)."""
+    T = check_transform("T_world_target", T_world_target)
+    return transform_points(T, plan_tying_path_target(diameter_m, config))
+
+
+def path_world_to_target(T_world_target: ArrayLike, path_world: ArrayLike) -> NDArray[np.float64]:
+    """Points (N, 3) [m; world] → (N, 3) [m; target frame]."""
+    T = check_transform("T_world_target", T_world_target)
+    return transform_points(invert_transform(T), check_points("path_world", path_world))
+
+
+def choose_mirror(p_target_wire_exit: ArrayLike) -> bool:
+    """Whether to mirror the path for a wire exit at ``p_target_wire_exit`` (3,) [m; target frame].
+
+    The second pass moves toward +y (unmirrored), so the exit should not lie on the -y side.
+    """
+    p = check_vector("p_target_wire_exit", p_target_wire_exit, 3)
+    return bool(p[1] < 0.0)
+
+
+def distance_to_axis(points_target: ArrayLike) -> NDArray[np.float64]:
+    """Distance (N,) [m] of points (N, 3) [m; target frame] from the bar axis (the target y axis)."""
+    pts = check_points("points_target", points_target)
+    return np.hypot(pts[:, 0], pts[:, 2])
+
+
+def sample_polyline(points: ArrayLike, samples_per_segment: int = 50) -> NDArray[np.float64]:
+    """Points (N, 3) → densely sampled polyline ((N-1)·samples_per_segment + 1, 3), same frame."""
+    pts = check_points("points", points)
+    if samples_per_segment < 1:
+        raise ValueError(f"samples_per_segment must be >= 1, got {samples_per_segment!r}")
+    if len(pts) < 2:
+        return pts.copy()
+    u = np.linspace(0.0, 1.0, samples_per_segment, endpoint=False)[None, :, None]
+    seg = pts[:-1, None, :] + u * (pts[1:, None, :] - pts[:-1, None, :])
+    return np.vstack([seg.reshape(-1, 3), pts[-1:]])
+
+
+def winding_number_about_axis(path_target: ArrayLike, p_target_wire_exit: ArrayLike) -> float:
+    """Turns the closed polyline exit → path → exit makes around the bar axis.
+
+    Angles are ``atan2(z, x)`` in the target xz plane, so positive means over the top from the near
+    side (+x) toward the far side (-x). A straight segment that misses the axis sweeps less than π,
+    so summing wrapped vertex-to-vertex differences is exact. A segment through the axis (a wire
+    lying on the bar, e.g. the closure from a waypoint behind/above to an exit diagonally below) is
+    counted as passing over the top of the bar, where a tensioned wire rests.
+
+    path_target: (N, 3) [m; target frame]; p_target_wire_exit: (3,) [m; target frame]. Returns the
+    total signed swept angle / 2π (an integer up to rounding for the closed loop).
+    """
+    pts = check_points("path_target", path_target)
+    exit_ = check_vector("p_target_wire_exit", p_target_wire_exit, 3)
+    loop = np.vstack([exit_, pts, exit_])
+    xz = loop[:, [0, 2]]
+    theta = np.arctan2(xz[:, 1], xz[:, 0])
+    total = 0.0
+    for k in range(len(xz) - 1):
+        p0, p1 = xz[k], xz[k + 1]
+        d = p1 - p0
+        L2 = float(d @ d)
+        t = 0.0 if L2 == 0.0 else float(np.clip(-(p0 @ d) / L2, 0.0, 1.0))
+        if np.linalg.norm(p0 + t * d) < 1e-9 * max(1.0, float(np.linalg.norm(p0))):
+            if np.linalg.norm(p0) < 1e-12 or np.linalg.norm(p1) < 1e-12:
+                raise ValueError(f"closed path vertex lies on the bar axis: {loop[k]} -> {loop[k + 1]}")
+            # Through the axis: take the half-turn whose arc passes over the top (z > 0).
+            total += math.pi if math.sin(theta[k] + math.pi / 2) >= 0.0 else -math.pi
+        else:
+            total += (theta[k + 1] - theta[k] + math.pi) % (2.0 * math.pi) - math.pi
+    return float(total / (2.0 * math.pi))
+
+
+def winding_number_world(
+    T_world_target: ArrayLike, path_world: ArrayLike, p_world_wire_exit: ArrayLike
+) -> float:
+    """:func:`winding_number_about_axis` for a path (N, 3) and exit (3,) given in [m; world]."""
+    T = check_transform("T_world_target", T_world_target)
+    T_target_world = invert_transform(T)
+    path_t = transform_points(T_target_world, check_points("path_world", path_world))
+    exit_t = transform_points(T_target_world, check_vector("p_world_wire_exit", p_world_wire_exit, 3)[None, :])[0]
+    return winding_number_about_axis(path_t, exit_t)
+
+
+def crosses_first_wire_segment(path_target: ArrayLike, p_target_wire_exit: ArrayLike) -> bool:
+    """Whether segment 3 → 4 passes in front of the first wire segment, seen from the robot (+x).
+
+    The first wire segment is modelled as the straight line from the exit (3,) [m; target frame] to
+    the bar axis at the first pass's y (waypoint 1). Both are projected on the target yz plane and
+    tested for a proper intersection; the second pass must also be nearer the robot (larger x).
+    """
+    pts = check_points("path_target", path_target)
+    if len(pts) != N_WAYPOINTS:
+        raise ValueError(f"path_target must have {N_WAYPOINTS} waypoints, got {len(pts)}")
+    e = check_vector("p_target_wire_exit", p_target_wire_exit, 3)
+    w0, w1 = e[[1, 2]], np.array([pts[1, 1], 0.0])
+    s0, s1 = pts[3, [1, 2]], pts[4, [1, 2]]
+
+    def cross(o: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    d1, d2 = cross(w0, w1, s0), cross(w0, w1, s1)
+    d3, d4 = cross(s0, s1, w0), cross(s0, s1, w1)
+    proper = (d1 * d2 < 0.0) and (d3 * d4 < 0.0)
+    return bool(proper and min(pts[3, 0], pts[4, 0]) > 0.0)
+
+
+@dataclass(frozen=True)
+class WireBudget:
+    """Outcome of :func:`check_wire_budget`. Lengths in [m].
+
+    cumulative_required_m: (N,) wire needed (with slack) to reach waypoint j from the exit.
+    first_short_index: first waypoint the paid-out wire cannot reach, or None.
+    """
+
+    required_m: float
+    cumulative_required_m: NDArray[np.float64]
+    paid_out_m: float
+    max_wire_m: float
+    slack_factor: float
+    paid_out_ok: bool
+    max_ok: bool
+    shortfall_m: float
+    first_short_index: int | None
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        """True when the paid-out wire suffices for the whole path (and the winch holds enough)."""
+        return self.paid_out_ok and self.max_ok
+
+    def require(self) -> None:
+        """Raise :class:`WireBudgetError` with :attr:`message` unless :attr:`ok`."""
+        if not self.ok:
+            raise WireBudgetError(self.message)
+
+
+class WireBudgetError(RuntimeError):
+    """The wire cannot reach along the tying path."""
+
+
+def check_wire_budget(
+    path_world: ArrayLike,
+    p_world_wire_exit: ArrayLike,
+    paid_out_m: float,
+    max_wire_m: float = 5.3,
+    slack_factor: float = 1.1,
+) -> WireBudget:
+    """Wire needed to fly the path from the exit, compared with what is paid out and the winch's capacity.
+
+    path_world: (N, 3) [m; world]; p_world_wire_exit: (3,) [m; world]; paid_out_m, max_wire_m [m].
+    The need is ``slack_factor · (|wp0 - exit| + Σ segment lengths)``: the flight polyline is longer
+    than the wire wrapped on the bar, so this is conservative, and the slack keeps the wire hanging
+    freely (a taut wire pulls the drone and moves the wire away from where the crossing expects it).
+    """
+    pts = check_points("path_world", path_world)
+    if len(pts) < 1:
+        raise ValueError("path_world must contain at least one waypoint, got 0")
+    exit_ = check_vector("p_world_wire_exit", p_world_wire_exit, 3)
+    paid = check_positive("paid_out_m", paid_out_m, allow_zero=True)
+    cap = check_positive("max_wire_m", max_wire_m)
+    slack = check_in_range("slack_factor", slack_factor, 1.0, 10.0)
+    seg = np.linalg.norm(np.diff(np.vstack([exit_, pts]), axis=0), axis=1)
+    cum = slack * np.cumsum(seg)
+    need = float(cum[-1])
+    paid_ok = need <= paid
+    max_ok = need <= cap
+    short = np.nonzero(cum > paid)[0]
+    first = int(short[0]) if len(short) else None
+    if not max_ok:
+        msg = f"path needs {need:.2f} m of wire (slack {slack:g}) but the winch holds only {cap:.2f} m"
+    elif not paid_ok:
+        msg = (
+            f"path needs {need:.2f} m of wire (slack {slack:g}) but only {paid:.2f} m is paid out; "
+            f"waypoint {first} is out of reach; pay out {need - paid:.2f} m more before tying"
+        )
+    else:
+        msg = f"wire budget ok: needs {need:.2f} m, {paid:.2f} m paid out, capacity {cap:.2f} m"
+    return WireBudget(
+        required_m=need,
+        cumulative_required_m=cum,
+        paid_out_m=paid,
+        max_wire_m=cap,
+        slack_factor=slack,
+        paid_out_ok=paid_ok,
+        max_ok=max_ok,
+        shortfall_m=max(0.0, need - paid),
+        first_short_index=first,
+        message=msg,
+    )
+
+
+def path_length_m(path: ArrayLike) -> float:
+    """Length [m] of a polyline (N, 3) [m; any frame]."""
+    pts = check_points("path", path)
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(pts) > 1 else 0.0
+
+
+__all__ = [
+    "N_WAYPOINTS",
+    "TyingPlanConfig",
+    "WireBudget",
+    "WireBudgetError",
+    "check_wire_budget",
+    "choose_mirror",
+    "crosses_first_wire_segment",
+    "distance_to_axis",
+    "mirror_path_target",
+    "path_length_m",
+    "path_world_to_target",
+    "plan_tying_path_target",
+    "plan_tying_path_world",
+    "sample_polyline",
+    "tube_half_side_m",
+    "winding_number_about_axis",
+    "winding_number_world",
+]
+

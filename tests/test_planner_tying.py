@@ -1,0 +1,171 @@
+"""Tying planner: geometry around the bar, winding, crossing, mirroring, frames, wire budget."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from scipy.spatial.transform import Rotation
+
+from flyanchor.frames import make_transform, transform_points
+from flyanchor.planner import (
+    N_WAYPOINTS,
+    TyingPlanConfig,
+    WireBudgetError,
+    check_wire_budget,
+    choose_mirror,
+    crosses_first_wire_segment,
+    distance_to_axis,
+    mirror_path_target,
+    path_length_m,
+    path_world_to_target,
+    plan_tying_path_target,
+    plan_tying_path_world,
+    sample_polyline,
+    tube_half_side_m,
+    winding_number_about_axis,
+    winding_number_world,
+)
+
+BAR_LENGTH_M = 1.0
+EXITS_TARGET = [
+    np.array([1.0, 0.0, -1.0]),
+    np.array([0.5, 0.3, -1.5]),
+    np.array([2.0, 0.5, -0.2]),
+    np.array([0.3, 0.0, -2.0]),
+]
+
+
+def test_six_waypoints_with_expected_layout() -> None:
+    cfg = TyingPlanConfig()
+    path = plan_tying_path_target(0.05, cfg)
+    assert path.shape == (N_WAYPOINTS, 3) == (6, 3)
+    a = 0.025 + cfg.clearance_m + cfg.drone_radius_m
+    # 0 near/above, 1 far/above, 2 far/below, 3 near/below, 4 near/above shifted, 5 far/above shifted.
+    np.testing.assert_allclose(np.sign(path[:, [0, 2]]), [[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1], [-1, 1]])
+    np.testing.assert_allclose(np.abs(path[1:, [0, 2]]), a)
+    assert path[0, 2] == pytest.approx(a + cfg.approach_height_m)
+    np.testing.assert_allclose(path[4:, 1] - path[:1, 1], cfg.crossing_offset_m)
+
+
+@pytest.mark.parametrize("diameter_m", [0.02, 0.05, 0.12])
+def test_path_keeps_clearance_from_bar(diameter_m: float) -> None:
+    cfg = TyingPlanConfig(clearance_m=0.08, drone_radius_m=0.1)
+    path = plan_tying_path_target(diameter_m, cfg)
+    dense = sample_polyline(path, 200)
+    on_bar = np.abs(dense[:, 1]) <= BAR_LENGTH_M / 2
+    assert on_bar.all()  # the whole path lies along the bar, so the clearance applies everywhere
+    r = distance_to_axis(dense[on_bar])
+    assert r.min() >= diameter_m / 2 + cfg.clearance_m + cfg.drone_radius_m - 1e-12
+    assert distance_to_axis(path).min() >= diameter_m / 2 + cfg.clearance_m
+
+
+@pytest.mark.parametrize("exit_target", EXITS_TARGET)
+def test_winding_at_least_one_turn_and_crossing(exit_target: np.ndarray) -> None:
+    path = plan_tying_path_target(0.05)
+    w = winding_number_about_axis(path, exit_target)
+    assert w >= 1.0 - 1e-9
+    assert w == pytest.approx(round(w), abs=1e-9)  # a closed loop winds an integer number of times
+    assert crosses_first_wire_segment(path, exit_target)
+
+
+def test_winding_number_ground_truth() -> None:
+    ring = np.array([[1.0, 0, 1], [-1, 0, 1], [-1, 0, -1], [1, 0, -1]])
+    start = np.array([1.0, 0.0, 0.0])
+    assert winding_number_about_axis(ring, start) == pytest.approx(1.0)
+    assert winding_number_about_axis(ring[::-1], start) == pytest.approx(-1.0)
+    # Only over the top and back: no turn around the bar.
+    assert winding_number_about_axis(plan_tying_path_target(0.05)[:2], EXITS_TARGET[0]) == pytest.approx(0.0)
+    # A closure through the axis (wire lying on the bar) counts as passing over the top.
+    behind_above = np.array([[-1.0, 0.0, 1.0]])
+    assert winding_number_about_axis(behind_above, np.array([1.0, 0.0, -1.0])) == pytest.approx(0.0)
+    loop = np.array([[1.0, 0, 1], [-1, 0, 1], [-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]])
+    assert winding_number_about_axis(loop, np.array([2.0, 0.0, -2.0])) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="axis"):
+        winding_number_about_axis(np.array([[0.0, 0.3, 0.0]]), start)
+
+
+def test_crossing_needs_the_right_mirror_side() -> None:
+    exit_left = np.array([1.0, -2.0, -1.0])
+    path = plan_tying_path_target(0.05)
+    assert not crosses_first_wire_segment(path, exit_left)
+    assert choose_mirror(exit_left) is True
+    mirrored = plan_tying_path_target(0.05, TyingPlanConfig(mirror=choose_mirror(exit_left)))
+    assert crosses_first_wire_segment(mirrored, exit_left)
+    assert winding_number_about_axis(mirrored, exit_left) >= 1.0 - 1e-9
+
+
+def test_mirror_is_reflection_about_xz() -> None:
+    path = plan_tying_path_target(0.04)
+    mirrored = plan_tying_path_target(0.04, TyingPlanConfig(mirror=True))
+    np.testing.assert_allclose(mirrored, path * np.array([1.0, -1.0, 1.0]))
+    np.testing.assert_allclose(mirror_path_target(mirrored), path)
+    assert not np.allclose(mirrored, path)
+
+
+def test_world_transform_round_trip() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        T = make_transform(Rotation.random(random_state=rng), rng.uniform(-3, 3, 3))
+        path_t = plan_tying_path_target(0.05)
+        path_w = plan_tying_path_world(T, 0.05)
+        np.testing.assert_allclose(path_w, transform_points(T, path_t), atol=1e-12)
+        np.testing.assert_allclose(path_world_to_target(T, path_w), path_t, atol=1e-12)
+        exit_w = transform_points(T, EXITS_TARGET[0][None, :])[0]
+        assert winding_number_world(T, path_w, exit_w) == pytest.approx(
+            winding_number_about_axis(path_t, EXITS_TARGET[0])
+        )
+
+
+def test_thicker_bar_gives_larger_radius() -> None:
+    cfg = TyingPlanConfig()
+    thin = plan_tying_path_target(0.02, cfg)
+    thick = plan_tying_path_target(0.20, cfg)
+    assert tube_half_side_m(0.20, cfg) - tube_half_side_m(0.02, cfg) == pytest.approx(0.09)
+    r_thin = distance_to_axis(sample_polyline(thin)).min()
+    r_thick = distance_to_axis(sample_polyline(thick)).min()
+    assert r_thick - r_thin == pytest.approx(0.09)
+    more_clearance = plan_tying_path_target(0.02, TyingPlanConfig(clearance_m=0.3))
+    assert distance_to_axis(more_clearance).min() > distance_to_axis(thin).min()
+
+
+def test_wire_budget() -> None:
+    T = make_transform(Rotation.from_euler("z", 30, degrees=True), [2.0, 1.0, 1.8])
+    path_w = plan_tying_path_world(T, 0.05)
+    exit_w = transform_points(T, EXITS_TARGET[0][None, :])[0]
+    expected = 1.1 * (np.linalg.norm(path_w[0] - exit_w) + path_length_m(path_w))
+
+    ok = check_wire_budget(path_w, exit_w, paid_out_m=5.0)
+    assert ok.ok and ok.first_short_index is None and ok.shortfall_m == 0.0
+    assert ok.required_m == pytest.approx(expected)
+    assert ok.cumulative_required_m[-1] == pytest.approx(expected)
+    assert np.all(np.diff(ok.cumulative_required_m) > 0)
+    ok.require()
+
+    short = check_wire_budget(path_w, exit_w, paid_out_m=2.0)
+    assert not short.ok and not short.paid_out_ok and short.max_ok
+    assert short.shortfall_m == pytest.approx(expected - 2.0)
+    assert short.first_short_index is not None and short.cumulative_required_m[short.first_short_index] > 2.0
+    assert "paid out" in short.message
+    with pytest.raises(WireBudgetError, match="paid out"):
+        short.require()
+
+    over = check_wire_budget(path_w, exit_w, paid_out_m=10.0, max_wire_m=3.0)
+    assert not over.ok and not over.max_ok and "winch holds" in over.message
+
+    with pytest.raises(ValueError, match="-1"):
+        check_wire_budget(path_w, exit_w, paid_out_m=-1.0)
+
+
+def test_config_and_argument_validation() -> None:
+    with pytest.raises(ValidationError):
+        TyingPlanConfig(clearence_m=0.1)  # typo: extra fields are rejected
+    with pytest.raises(ValidationError):
+        TyingPlanConfig(clearance_m=-0.1)
+    cfg = TyingPlanConfig()
+    with pytest.raises(ValidationError):
+        cfg.clearance_m = 0.5  # frozen
+    with pytest.raises(ValueError, match="-0.05"):
+        plan_tying_path_target(-0.05)
+    with pytest.raises(ValueError, match="T_world_target"):
+        plan_tying_path_world(np.eye(3), 0.05)
