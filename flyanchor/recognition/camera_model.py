@@ -1,0 +1,73 @@
+"""Pinhole intrinsics of the RGB-D depth stream (optical frame: x right, y down, z forward).
+
+Pixel convention (OpenCV): the centre of pixel column ``u`` / row ``v`` (integer indices into the
+image array) has image coordinates ``(u, v)``, so a camera-frame point ``(x, y, z)`` projects to
+``u = fx·x/z + cx``, ``v = fy·y/z + cy``. Detection boxes elsewhere in this package use pixel-edge
+(slicing) coordinates ``(x1, y1, x2, y2)``: the box covers ``image[y1:y2, x1:x2]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from flyanchor.validate import check_in_range, check_int_at_least
+
+#: RealSense D455 depth field of view [deg] (horizontal, vertical), from the datasheet (≈ 87° × 58°).
+D455_HFOV_DEG: float = 87.0
+D455_VFOV_DEG: float = 58.0
+#: Default D455 depth stream resolution [px].
+D455_WIDTH: int = 848
+D455_HEIGHT: int = 480
+
+
+class CameraIntrinsics(BaseModel):
+    """Pinhole intrinsics [px] of an undistorted depth image of ``width`` × ``height`` pixels."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width: int = Field(gt=0, description="image width [px]")
+    height: int = Field(gt=0, description="image height [px]")
+    fx: float = Field(gt=0, allow_inf_nan=False, description="focal length along x [px]")
+    fy: float = Field(gt=0, allow_inf_nan=False, description="focal length along y [px]")
+    cx: float = Field(allow_inf_nan=False, description="principal point column [px]")
+    cy: float = Field(allow_inf_nan=False, description="principal point row [px]")
+
+    @classmethod
+    def from_fov(
+        cls,
+        width: int = D455_WIDTH,
+        height: int = D455_HEIGHT,
+        hfov_deg: float = D455_HFOV_DEG,
+        vfov_deg: float = D455_VFOV_DEG,
+    ) -> "CameraIntrinsics":
+        """Intrinsics of a centred pinhole with the given full fields of view [deg] (defaults: D455 848×480)."""
+        w = check_int_at_least("width", width, 1)
+        h = check_int_at_least("height", height, 1)
+        hfov = check_in_range("hfov_deg", hfov_deg, 1e-3, 179.0)
+        vfov = check_in_range("vfov_deg", vfov_deg, 1e-3, 179.0)
+        fx = 0.5 * w / math.tan(math.radians(hfov) / 2.0)
+        fy = 0.5 * h / math.tan(math.radians(vfov) / 2.0)
+        return cls(width=w, height=h, fx=fx, fy=fy, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image array shape (height, width)."""
+        return (self.height, self.width)
+
+    def matrix(self) -> NDArray[np.float64]:
+        """Camera matrix K (3, 3) [px]."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def project(self, points_camera: ArrayLike) -> NDArray[np.float64]:
+        """Project points (N, 3) [m; camera optical frame], z > 0, to pixel coordinates (N, 2) [px] (u, v)."""
+        pts = np.asarray(points_camera, dtype=np.float64).reshape(-1, 3)
+        z = pts[:, 2]
+        return np.column_stack([self.fx * pts[:, 0] / z + self.cx, self.fy * pts[:, 1] / z + self.cy])
+
+    def pixel_footprint_m(self, depth_m: float) -> float:
+        """Lateral size [m] of one pixel (mean of x and y) at z-depth ``depth_m`` [m]."""
+        return float(depth_m) * 0.5 * (1.0 / self.fx + 1.0 / self.fy)

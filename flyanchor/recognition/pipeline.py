@@ -1,0 +1,167 @@
+"""Recognition pipelines: detection boxes + depth image → target frames / anchor positions [world].
+
+``recognise_targets`` implements the paper's Environmental Recognition (bars, branches) and
+``recognise_anchors`` its Flying Anchor Recognition; both share :func:`.segment.segment_boxes`
+(shrunk box → cloud → voxel grid → Euclidean clustering → nearest cluster). The detector is not
+part of this module (see :class:`.detection.Detector`). Every box yields exactly one result, in
+order: an observation or a :class:`.target_frame.Rejected` carrying the reason.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from flyanchor.recognition.anchor_observation import AnchorObservation, estimate_anchor_position
+from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.recognition.cloud import check_depth_image
+from flyanchor.recognition.detection import Detection, check_box
+from flyanchor.recognition.segment import BoxSegment, segment_boxes
+from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
+from flyanchor.validate import check_positive, check_transform
+
+
+class RecognitionConfig(BaseModel):
+    """Parameters of both recognisers. Units are in the field names / descriptions."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    shrink_ratio: float = Field(0.6, gt=0.0, le=1.0, description="target boxes are shrunk about their centre to this fraction of their long side [-] (paper: keep only the object)")
+    short_side_shrink_ratio: float | None = Field(1.0, gt=0.0, le=1.0, description="fraction kept of a target box's short side [-]; None = shrink_ratio (both sides alike). 1.0 keeps the bar's full cross-section, needed for its diameter and axis")
+    anchor_shrink_ratio: float = Field(0.8, gt=0.0, le=1.0, description="same for anchor boxes [-] (the paper does not shrink them; 0.8 trims background at the border)")
+    voxel_size_m: float = Field(0.01, gt=0.0, allow_inf_nan=False, description="voxel grid edge for downsampling [m]")
+    cluster_tolerance_m: float = Field(0.03, gt=0.0, allow_inf_nan=False, description="Euclidean clustering neighbour distance [m]")
+    min_cluster_points: int = Field(5, ge=1, description="clusters with fewer voxels are discarded [voxels]")
+    max_cluster_points: int = Field(200_000, ge=1, description="clusters with more voxels are discarded [voxels]")
+    min_range_m: float = Field(0.4, ge=0.0, allow_inf_nan=False, description="nearest valid z-depth [m] (D455 minimum)")
+    max_range_m: float = Field(6.0, gt=0.0, allow_inf_nan=False, description="farthest used z-depth [m]")
+    nearest_mode: Literal["centroid", "point"] = Field("centroid", description="cluster-to-camera distance: centroid or closest point")
+    min_target_points: int = Field(30, ge=3, description="fewest raw points in a target cluster [points]")
+    max_axis_tilt_deg: float = Field(75.0, ge=0.0, le=90.0, description="largest target-axis angle above the horizontal [deg]; 75 rejects axes within 15 deg of vertical")
+    min_eigen_ratio: float = Field(3.0, ge=1.0, allow_inf_nan=False, description="required ratio of the two largest PCA eigenvalues [-]")
+    use_circle_fit: bool = Field(False, description="try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)")
+    min_anchor_points: int = Field(10, ge=1, description="fewest raw points in an anchor cluster [points]")
+    anchor_surface_offset_m: float = Field(0.0, ge=0.0, allow_inf_nan=False, description="shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper")
+
+    @model_validator(mode="after")
+    def _check_bounds(self) -> "RecognitionConfig":
+        if self.max_range_m <= self.min_range_m:
+            raise ValueError(f"max_range_m must exceed min_range_m={self.min_range_m}, got {self.max_range_m}")
+        if self.max_cluster_points < self.min_cluster_points:
+            raise ValueError(f"max_cluster_points must be >= min_cluster_points={self.min_cluster_points}, got {self.max_cluster_points}")
+        return self
+
+
+_DEFAULT_CONFIG = RecognitionConfig()
+
+
+def _as_detections(boxes: Sequence[Detection] | ArrayLike, labels: Sequence[str] | None, default_label: str) -> list[Detection]:
+    if isinstance(boxes, Sequence) and len(boxes) > 0 and all(isinstance(b, Detection) for b in boxes):
+        if labels is not None:
+            raise ValueError(f"labels must be None when boxes are Detection objects, got {labels!r}")
+        return list(boxes)  # type: ignore[arg-type]
+    arr = np.asarray(boxes, dtype=np.float64)
+    if arr.size == 0:
+        return []
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"boxes must be Detection objects or an (M, 4) array (x1, y1, x2, y2) [px], got shape {arr.shape}")
+    names = [default_label] * arr.shape[0] if labels is None else list(labels)
+    if len(names) != arr.shape[0]:
+        raise ValueError(f"labels must have one entry per box ({arr.shape[0]}), got {len(names)}: {labels!r}")
+    return [Detection(tuple(check_box(f"boxes[{i}]", b)), str(names[i])) for i, b in enumerate(arr)]  # type: ignore[arg-type]
+
+
+def _prepare(depth: ArrayLike, intrinsics: CameraIntrinsics, T_world_camera: ArrayLike, depth_scale: float | None) -> tuple[NDArray, NDArray[np.float64], float | None]:
+    arr = check_depth_image(depth, intrinsics)
+    T = check_transform("T_world_camera", T_world_camera)
+    scale = None if depth_scale is None else check_positive("depth_scale", depth_scale)
+    if scale is None and np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"depth_scale [m per unit] is required for integer depth of dtype {arr.dtype}")
+    return arr, T, scale
+
+
+def target_shrink(box_xyxy: Sequence[float], cfg: RecognitionConfig) -> tuple[float, float]:
+    """(width ratio, height ratio) for a target box: ``shrink_ratio`` on its long side, ``short_side_shrink_ratio`` on the other."""
+    short = cfg.shrink_ratio if cfg.short_side_shrink_ratio is None else cfg.short_side_shrink_ratio
+    wide = (box_xyxy[2] - box_xyxy[0]) >= (box_xyxy[3] - box_xyxy[1])
+    return (cfg.shrink_ratio, short) if wide else (short, cfg.shrink_ratio)
+
+
+def _segment(arr: NDArray, intrinsics: CameraIntrinsics, dets: list[Detection], T: NDArray[np.float64],
+             shrinks: list[float | tuple[float, float]], cfg: RecognitionConfig, scale: float | None) -> list[BoxSegment]:
+    return segment_boxes(
+        arr, intrinsics, [np.asarray(d.box_xyxy) for d in dets], T, shrink_ratios=shrinks,
+        voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
+        min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
+        min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, depth_scale=scale, nearest_mode=cfg.nearest_mode,
+    )
+
+
+def recognise_targets(
+    depth: ArrayLike,
+    boxes: Sequence[Detection] | ArrayLike,
+    intrinsics: CameraIntrinsics,
+    T_world_camera: ArrayLike,
+    config: RecognitionConfig = _DEFAULT_CONFIG,
+    *,
+    labels: Sequence[str] | None = None,
+    depth_scale: float | None = None,
+) -> list[TargetObservation | Rejected]:
+    """Target frames [world] of bar / branch boxes. One result per box, in order.
+
+    ``depth`` (H, W): float [m] or integer raw units × ``depth_scale`` [m per unit]. ``boxes``: a list of
+    :class:`Detection` or an (M, 4) array of (x1, y1, x2, y2) [px; pixel-edge] with optional ``labels``.
+    ``T_world_camera`` (4, 4): camera optical frame → world at the depth timestamp.
+    """
+    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
+    dets = _as_detections(boxes, labels, "target")
+    p_camera = T[:3, 3]
+    out: list[TargetObservation | Rejected] = []
+    segments = _segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets], config, scale)
+    for det, seg in zip(dets, segments):
+        if seg.reason:
+            out.append(Rejected(seg.reason, det.label, 0))
+            continue
+        pts = seg.points_world
+        z_mean = float(np.mean((pts - p_camera) @ T[:3, 2])) if pts.shape[0] else 1.0
+        out.append(
+            estimate_target_frame(
+                pts, p_camera, label=det.label, min_points=config.min_target_points,
+                max_axis_tilt_deg=config.max_axis_tilt_deg, min_eigen_ratio=config.min_eigen_ratio,
+                pixel_footprint_m=intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
+                use_circle_fit=config.use_circle_fit,
+            )
+        )
+    return out
+
+
+def recognise_anchors(
+    depth: ArrayLike,
+    boxes: Sequence[Detection] | ArrayLike,
+    intrinsics: CameraIntrinsics,
+    T_world_camera: ArrayLike,
+    config: RecognitionConfig = _DEFAULT_CONFIG,
+    *,
+    labels: Sequence[str] | None = None,
+    depth_scale: float | None = None,
+) -> list[AnchorObservation | Rejected]:
+    """Flying-anchor positions [m; world] of drone boxes (same arguments as :func:`recognise_targets`)."""
+    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
+    dets = _as_detections(boxes, labels, "anchor")
+    p_camera = T[:3, 3]
+    out: list[AnchorObservation | Rejected] = []
+    segments = _segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale)
+    for det, seg in zip(dets, segments):
+        if seg.reason:
+            out.append(Rejected(seg.reason, det.label, 0))
+            continue
+        out.append(
+            estimate_anchor_position(
+                seg.points_world, p_camera, label=det.label, min_points=config.min_anchor_points,
+                surface_offset_m=config.anchor_surface_offset_m,
+            )
+        )
+    return out

@@ -1,0 +1,1 @@
+"""Synthetic sensors and plants used as ground truth by tests and benchmarks."""

@@ -1,0 +1,153 @@
+"""Analytic ray caster: geometry, z-depth convention, D455 noise model, ground-truth boxes."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from flyanchor.frames import look_at_camera, make_transform
+from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.synthetic.raycast import (
+    Box,
+    Cylinder,
+    Plane,
+    Sphere,
+    d455_depth_sigma,
+    instance_bbox,
+    render_depth,
+)
+
+K = CameraIntrinsics.from_fov()
+# Camera at the origin looking along world +x (optical z = world x).
+T_LOOK_X = look_at_camera([0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+
+
+def test_fronto_parallel_plane_has_constant_z_depth() -> None:
+    r = render_depth(K, T_LOOK_X, [Plane((2.5, 0.0, 0.0), (-1.0, 0.0, 0.0))], noise=False)
+    np.testing.assert_allclose(r.depth_m, 2.5, atol=1e-12)  # z-depth, not ray length
+    assert np.all(r.instance_id == 1)
+
+
+def test_ground_plane_depth_matches_analytic() -> None:
+    T = look_at_camera([0.0, 0.0, 1.2], [3.0, 0.0, 0.0])
+    r = render_depth(K, T, [Plane()], noise=False, max_range_m=100.0)
+    v, u = 400, 300
+    d_cam = np.array([(u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0])
+    d_world = T[:3, :3] @ d_cam
+    t = -1.2 / d_world[2]
+    assert r.depth_m[v, u] == pytest.approx(t, rel=1e-12)
+    # Pixels looking above the horizon hit nothing.
+    assert r.depth_m[0, 0] == 0.0 and r.instance_id[0, 0] == 0
+
+
+@pytest.mark.parametrize("z", [1.0, 2.0, 4.0])
+def test_noise_std_matches_d455_formula(z: float) -> None:
+    r = render_depth(K, T_LOOK_X, [Plane((z, 0.0, 0.0), (-1.0, 0.0, 0.0))], rng=np.random.default_rng(int(z)))
+    sigma = z * z * 0.08 / (K.fx * 0.095)
+    assert d455_depth_sigma(z, K.fx) == pytest.approx(sigma)
+    valid = r.depth_m > 0
+    assert valid.mean() > 0.99
+    assert np.std(r.depth_m[valid] - z) == pytest.approx(sigma, rel=0.10)
+    assert abs(np.mean(r.depth_m[valid]) - z) < 0.05 * sigma + 1e-4
+
+
+def test_range_limits_invalidate() -> None:
+    near = render_depth(K, T_LOOK_X, [Plane((0.3, 0.0, 0.0), (-1.0, 0.0, 0.0))], noise=False)
+    far = render_depth(K, T_LOOK_X, [Plane((7.0, 0.0, 0.0), (-1.0, 0.0, 0.0))], noise=False)
+    assert np.all(near.depth_m == 0) and np.all(far.depth_m == 0)
+    assert np.all(far.instance_id == 1)  # geometry hit, depth invalid
+    np.testing.assert_allclose(far.depth_true_m, 7.0)
+
+
+def test_sphere_cylinder_box_centre_pixel_depths() -> None:
+    # Each primitive straight ahead on the optical axis (pixel ~ (cx, cy)).
+    u, v = int(round(K.cx)), int(round(K.cy))
+    d_cam = np.array([(u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0])
+    T = make_transform(np.eye(3), [0.0, 0.0, 0.0])  # camera = world, looking along world +z
+    cases = [
+        (Sphere((0.0, 0.0, 2.0), 0.3), 1.7),
+        (Cylinder((-0.5, 0.0, 3.0), (0.5, 0.0, 3.0), 0.05), 2.95),
+        (Box((0.0, 0.0, 2.5), (0.1, 0.1, 0.04)), 2.48),
+        (Box((0.0, 0.0, 2.0), (0.2, 0.2, 0.2), (0.0, 0.0, math.sin(math.pi / 8), math.cos(math.pi / 8))), 1.9),
+        (Cylinder((0.0, 0.0, 2.0), (0.0, 0.0, 2.5), 0.1), 2.0),  # flat cap facing the camera
+    ]
+    for prim, z_expected in cases:
+        r = render_depth(K, T, [prim], noise=False)
+        # The pixel ray is a hair off the optical axis; the depths are smooth there.
+        assert r.depth_m[v, u] == pytest.approx(z_expected, abs=2e-4), prim
+        assert np.linalg.norm(d_cam[:2]) < 1e-2
+    open_tube = render_depth(K, T, [Cylinder((0.0, 0.0, 2.0), (0.0, 0.0, 2.5), 0.1, capped=False)], noise=False)
+    assert open_tube.depth_m[v, u] == 0.0  # looking down an open tube: nothing there
+
+
+def test_occlusion_and_instance_boxes() -> None:
+    prims = [
+        Plane((5.0, 0.0, 0.0), (-1.0, 0.0, 0.0)),
+        Sphere((3.0, 0.0, 0.0), 0.2),
+        Box((2.0, 0.0, 0.0), (0.1, 0.1, 0.1)),  # in front of the sphere
+    ]
+    r = render_depth(K, T_LOOK_X, prims, noise=False)
+    u, v = int(round(K.cx)), int(round(K.cy))
+    assert r.instance_id[v, u] == 3 and r.depth_m[v, u] == pytest.approx(1.95, abs=1e-3)
+    box = instance_bbox(r.instance_id, 3)
+    # 0.1 m box front face at 1.95 m: width ≈ fx * 0.1 / 1.95 px
+    assert box is not None and abs((box[2] - box[0]) - K.fx * 0.1 / 1.95) <= 2
+    mask = r.instance_id == 3
+    rows, cols = np.nonzero(mask)
+    assert box == (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    assert instance_bbox(r.instance_id, 99) is None
+    sphere_box = instance_bbox(r.instance_id, 2)
+    assert sphere_box[0] < box[0] and sphere_box[2] > box[2]
+
+
+def test_edge_dropout_only_at_edges() -> None:
+    prims = [Plane((4.0, 0.0, 0.0), (-1.0, 0.0, 0.0)), Box((2.0, 0.0, 0.0), (0.3, 0.3, 0.3))]
+    clean = render_depth(K, T_LOOK_X, prims, noise=False)
+    holes = render_depth(K, T_LOOK_X, prims, noise=False, edge_dropout_prob=1.0, rng=1)
+    dropped = (clean.depth_m > 0) & (holes.depth_m == 0)
+    assert dropped.any()
+    ids = clean.instance_id
+    boundary = np.zeros_like(dropped)
+    boundary[:, 1:] |= ids[:, 1:] != ids[:, :-1]
+    boundary[:, :-1] |= ids[:, 1:] != ids[:, :-1]
+    boundary[1:] |= ids[1:] != ids[:-1]
+    boundary[:-1] |= ids[1:] != ids[:-1]
+    assert np.all(boundary[dropped])
+
+
+def test_seeded_noise_reproducible() -> None:
+    prims = [Plane((2.0, 0.0, 0.0), (-1.0, 0.0, 0.0))]
+    a = render_depth(K, T_LOOK_X, prims, rng=5).depth_m
+    b = render_depth(K, T_LOOK_X, prims, rng=np.random.default_rng(5)).depth_m
+    c = render_depth(K, T_LOOK_X, prims, rng=6).depth_m
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_render_speed_ten_primitives() -> None:
+    T = look_at_camera([0.0, 0.0, 1.2], [3.0, 0.0, 1.2])
+    prims = [Plane(), Plane((5.5, 0.0, 0.0), (-1.0, 0.0, 0.0))]
+    prims += [Cylinder((2.0 + 0.3 * i, -0.5, 0.8 + 0.1 * i), (2.0 + 0.3 * i, 0.5, 0.8 + 0.1 * i), 0.02) for i in range(4)]
+    prims += [Box((2.5, 0.3 * i - 0.5, 1.5), (0.1, 0.1, 0.04)) for i in range(4)]
+    render_depth(K, T, prims)
+    t0 = time.perf_counter()
+    render_depth(K, T, prims, edge_dropout_prob=0.3)
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_raycast_argument_errors() -> None:
+    with pytest.raises(ValueError, match="radius.*-0.1"):
+        Sphere((0.0, 0.0, 1.0), -0.1)
+    with pytest.raises(ValueError, match="p1 must differ"):
+        Cylinder((0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.1)
+    with pytest.raises(ValueError, match="size.*-0.1"):
+        Box((0.0, 0.0, 1.0), (0.1, -0.1, 0.1))
+    with pytest.raises(ValueError, match="edge_dropout_prob.*1.5"):
+        render_depth(K, T_LOOK_X, [], edge_dropout_prob=1.5)
+    with pytest.raises(ValueError, match="primitives\\[0\\]"):
+        render_depth(K, T_LOOK_X, ["sphere"])  # type: ignore[list-item]
+    with pytest.raises(ValueError, match="T_world_camera"):
+        render_depth(K, np.zeros((4, 4)), [])

@@ -1,0 +1,142 @@
+"""Voxel downsampling, Euclidean clustering and nearest-cluster selection against brute force."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from flyanchor.recognition.clustering import (
+    connected_component_roots,
+    euclidean_cluster_labels,
+    euclidean_clusters,
+    nearest_cluster,
+    voxel_downsample,
+)
+
+
+def brute_force_components(points: np.ndarray, tol: float) -> list[frozenset[int]]:
+    """Reference: flood fill on the O(N²) distance matrix (distance ≤ tol)."""
+    adj = cdist(points, points) <= tol
+    seen = np.zeros(len(points), dtype=bool)
+    comps = []
+    for start in range(len(points)):
+        if seen[start]:
+            continue
+        stack, comp = [start], set()
+        seen[start] = True
+        while stack:
+            i = stack.pop()
+            comp.add(i)
+            for j in np.nonzero(adj[i] & ~seen)[0]:
+                seen[j] = True
+                stack.append(int(j))
+        comps.append(frozenset(comp))
+    return comps
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clusters_equal_radius_graph_components(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0.0, 1.0, (400, 3))
+    tol = 0.09
+    ref = brute_force_components(pts, tol)
+    got = euclidean_clusters(pts, tol)
+    assert set(frozenset(c.tolist()) for c in got) == set(ref)
+    assert len(ref) > 5  # the test is not trivially one blob
+    sizes = [len(c) for c in got]
+    assert sizes == sorted(sizes, reverse=True)
+
+
+def test_min_max_points_respected() -> None:
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0.0, 1.0, (400, 3))
+    tol = 0.09
+    ref = brute_force_components(pts, tol)
+    lo, hi = 3, 40
+    expected = {c for c in ref if lo <= len(c) <= hi}
+    labels, n = euclidean_cluster_labels(pts, tol, min_points=lo, max_points=hi)
+    got = {frozenset(np.nonzero(labels == k)[0].tolist()) for k in range(n)}
+    assert got == expected and n == len(expected) > 0
+    dropped = set().union(*[c for c in ref if not lo <= len(c) <= hi])
+    assert set(np.nonzero(labels == -1)[0].tolist()) == dropped
+
+
+def test_connected_component_roots_path_and_isolated() -> None:
+    # Path 5-3-1-4-0-2 in adversarial index order, plus isolated node 6.
+    i = np.array([5, 3, 1, 4, 0])
+    j = np.array([3, 1, 4, 0, 2])
+    roots = connected_component_roots(7, i, j)
+    assert roots.tolist() == [0, 0, 0, 0, 0, 0, 6]
+
+
+def test_voxel_downsample_equals_brute_force() -> None:
+    rng = np.random.default_rng(7)
+    pts = rng.normal(0.0, 0.05, (3000, 3)) + [0.3, -1.2, 2.0]
+    vs = 0.02
+    got, inverse = voxel_downsample(pts, vs, return_inverse=True)
+    cells = np.floor(pts / vs).astype(int)
+    ref = {}
+    for key in {tuple(c) for c in cells}:
+        ref[key] = pts[np.all(cells == key, axis=1)].mean(axis=0)
+    assert got.shape == (len(ref), 3)
+    got_by_cell = {tuple(np.floor(g / vs).astype(int)): g for g in got}
+    assert got_by_cell.keys() == ref.keys()
+    for key, c in ref.items():
+        np.testing.assert_allclose(got_by_cell[key], c, atol=1e-12)
+    # Inverse maps every point to its own voxel's centroid.
+    np.testing.assert_array_equal(np.floor(got[inverse] / vs).astype(int), cells)
+
+
+def test_voxel_downsample_errors() -> None:
+    with pytest.raises(ValueError, match="voxel_size.*-0.1"):
+        voxel_downsample(np.zeros((3, 3)), -0.1)
+    with pytest.raises(ValueError, match=r"\(5, 2\)"):
+        voxel_downsample(np.zeros((5, 2)), 0.1)
+    assert voxel_downsample(np.zeros((0, 3)), 0.1).shape == (0, 3)
+
+
+def test_cluster_argument_errors() -> None:
+    with pytest.raises(ValueError, match="tolerance.*0"):
+        euclidean_cluster_labels(np.zeros((3, 3)), 0.0)
+    with pytest.raises(ValueError, match="min_points.*0"):
+        euclidean_cluster_labels(np.zeros((3, 3)), 0.1, min_points=0)
+    with pytest.raises(ValueError, match="max_points.*2"):
+        euclidean_cluster_labels(np.zeros((3, 3)), 0.1, min_points=5, max_points=2)
+    with pytest.raises(ValueError, match="mode.*'far'"):
+        nearest_cluster(np.zeros((3, 3)), np.zeros(3, dtype=int), 1, np.zeros(3), mode="far")  # type: ignore[arg-type]
+
+
+def test_100k_points_blobs_clustered_exactly() -> None:
+    rng = np.random.default_rng(11)
+    centres = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [1.0, 1.0, 1.0]])
+    sizes = [40_000, 30_000, 20_000, 10_000]
+    pts = np.concatenate([rng.uniform(-0.1, 0.1, (n, 3)) + c for n, c in zip(sizes, centres)])
+    truth = np.repeat(np.arange(4), sizes)
+    perm = rng.permutation(len(pts))
+    pts, truth = pts[perm], truth[perm]
+    t0 = time.perf_counter()
+    down, inverse = voxel_downsample(pts, 0.01, return_inverse=True)
+    labels, n = euclidean_cluster_labels(down, 0.03)
+    point_labels = labels[inverse]
+    elapsed = time.perf_counter() - t0
+    assert n == 4
+    # Same partition as the truth, clusters ordered by size (blob 0 largest).
+    assert np.array_equal(point_labels, truth)
+    assert elapsed < 10.0
+    # Raw 100k points directly (no voxel grid): still exactly the four blobs.
+    labels_raw, n_raw = euclidean_cluster_labels(pts, 0.02, min_points=100)
+    assert n_raw == 4 and np.array_equal(labels_raw, truth)
+
+
+def test_nearest_cluster_centroid_vs_point() -> None:
+    # Cluster 0: big, centroid at 2 m but with one point reaching to 0.5 m; cluster 1: compact at 1 m.
+    a = np.column_stack([np.linspace(0.5, 3.5, 31), np.zeros(31), np.zeros(31)])
+    b = np.array([[1.0, 0.5, 0.0], [1.0, 0.52, 0.0]])
+    pts = np.concatenate([a, b])
+    labels = np.array([0] * 31 + [1, 1])
+    assert nearest_cluster(pts, labels, 2, np.zeros(3))[0] == 1
+    assert nearest_cluster(pts, labels, 2, np.zeros(3), mode="point")[0] == 0
+    assert nearest_cluster(pts, labels, 0, np.zeros(3)) == (-1, float("inf"))
