@@ -165,7 +165,7 @@ class DemoMission:
         for slot, j in zip(flying, assigned):
             drone = self.world.drones[slot.index]
             slot.ekf.predict(self.dt) if slot.ekf.initialized else None
-            slot.ekf.update(None if j is None else candidates[j], drone.odometry(), gate=j is None)
+            slot.ekf.update(None if j is None else candidates[j], drone.odometry())
         for slot in flying:
             self._control(slot, slot in active)
 
@@ -250,7 +250,8 @@ class DemoMission:
             cfg = self.stack.planner.model_copy(update={"mirror": choose_mirror(p_exit_target)})
             path = plan_tying_path_world(T_wt, target.diameter_m, cfg)
             budget = check_wire_budget(path, slot.p_world_exit, self.stack.wire_drive.max_length_m,
-                                       max_wire_m=self.stack.wire_drive.max_length_m)
+                                       max_wire_m=self.stack.wire_drive.max_length_m,
+                                       p_world_bar=target.p_world, bar_diameter_m=target.diameter_m)
             if not budget.ok:
                 raise PhaseFailure("plan", slot.index, f"target {target.id} out of wire reach: {budget.message}")
             slot.planned_path_world = path
@@ -328,7 +329,7 @@ class DemoMission:
             done = s.sequencer is not None and s.sequencer.done
             out.append({
                 "anchor": s.index, "target": s.target_id, "truth": bar.name,
-                "tied": bool(done and abs(turns) >= 1.0 and not collided),
+                "tied": bool(done and abs(turns) >= 1.0 - 1e-6 and not collided),
                 "wrap_turns": turns, "min_clearance_to_bar_m": clearance, "collided": bool(collided),
                 "time_to_tie_s": (s.t_tying_done - s.t_tying_start) if (s.t_tying_done and s.t_tying_start) else None,
             })

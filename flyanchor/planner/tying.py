@@ -258,12 +258,18 @@ def check_wire_budget(
     paid_out_m: float,
     max_wire_m: float = 5.3,
     slack_factor: float = 1.1,
+    p_world_bar: ArrayLike | None = None,
+    bar_diameter_m: float = 0.0,
 ) -> WireBudget:
     """Wire needed to fly the path from the exit, compared with what is paid out and the winch's capacity.
 
     path_world: (N, 3) [m; world]; p_world_wire_exit: (3,) [m; world]; paid_out_m, max_wire_m [m].
-    The need is ``slack_factor · (|wp0 - exit| + Σ segment lengths)``: the flight polyline is longer
-    than the wire wrapped on the bar, so this is conservative, and the slack keeps the wire hanging
+
+    Without ``p_world_bar`` the need at waypoint k is ``slack_factor · (|wp0 - exit| + Σ segment
+    lengths up to k)``: as if the wire were laid along the flight polyline (very conservative). With
+    the bar's axis point ``p_world_bar`` (3,) [m; world] and ``bar_diameter_m`` [m] the wire is
+    modelled as it hangs while tying: exit → over the bar → drone, plus one full wrap, i.e.
+    ``slack_factor · (|bar - exit| + |wp_k - bar| + π·diameter)``. The slack keeps the wire hanging
     freely (a taut wire pulls the drone and moves the wire away from where the crossing expects it).
     """
     pts = check_points("path_world", path_world)
@@ -273,9 +279,15 @@ def check_wire_budget(
     paid = check_positive("paid_out_m", paid_out_m, allow_zero=True)
     cap = check_positive("max_wire_m", max_wire_m)
     slack = check_in_range("slack_factor", slack_factor, 1.0, 10.0)
-    seg = np.linalg.norm(np.diff(np.vstack([exit_, pts]), axis=0), axis=1)
-    cum = slack * np.cumsum(seg)
-    need = float(cum[-1])
+    if p_world_bar is None:
+        seg = np.linalg.norm(np.diff(np.vstack([exit_, pts]), axis=0), axis=1)
+        cum = slack * np.cumsum(seg)
+    else:
+        bar = check_vector("p_world_bar", p_world_bar, 3)
+        dia = check_positive("bar_diameter_m", bar_diameter_m, allow_zero=True)
+        cum = slack * (np.linalg.norm(bar - exit_) + np.linalg.norm(pts - bar, axis=1) + math.pi * dia)
+        cum = np.maximum.accumulate(cum)
+    need = float(cum.max())
     paid_ok = need <= paid
     max_ok = need <= cap
     short = np.nonzero(cum > paid)[0]

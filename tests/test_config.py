@@ -1,0 +1,56 @@
+"""The shipped YAML is the documented default, and bad files name file, field and value."""
+
+from pathlib import Path
+
+import pytest
+
+from flyanchor.cli import main
+from flyanchor.config import STACK_YAML_HEADER, StackConfig, default_stack_config_path, dump_documented_yaml, load_stack_config
+from flyanchor.config_loader import ConfigError
+
+
+def test_shipped_yaml_is_generated_from_the_models() -> None:
+    text = default_stack_config_path().read_text(encoding="utf-8")
+    assert text == dump_documented_yaml(StackConfig(), STACK_YAML_HEADER), "run `flyanchor config-dump --out flyanchor/data/stack.yaml`"
+    assert load_stack_config() == StackConfig()
+
+
+def test_every_field_documented() -> None:
+    def walk(model_cls, prefix=""):
+        for name, field in model_cls.model_fields.items():
+            assert field.description, f"{prefix}{name} has no description"
+            ann = field.annotation
+            if isinstance(ann, type) and hasattr(ann, "model_fields"):
+                walk(ann, f"{prefix}{name}.")
+
+    walk(StackConfig)
+
+
+def test_invalid_value_names_file_field_value(tmp_path: Path) -> None:
+    bad = tmp_path / "stack.yaml"
+    bad.write_text("recognition:\n  voxel_size_m: -0.01\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as exc:
+        load_stack_config(bad)
+    msg = str(exc.value)
+    assert str(bad) in msg and "recognition.voxel_size_m" in msg and "-0.01" in msg
+
+
+def test_unknown_field_and_bad_yaml_rejected(tmp_path: Path) -> None:
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("pid:\n  kp_xyzz: [1, 1, 1]\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="pid.kp_xyzz"):
+        load_stack_config(typo)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("camera: [unclosed\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="line"):
+        load_stack_config(broken)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_stack_config(tmp_path / "missing.yaml")
+
+
+def test_config_check_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config-check", str(default_stack_config_path())]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("wire_drive:\n  t_max_n: 0\n", encoding="utf-8")
+    assert main(["config-check", str(bad)]) == 2
+    assert "wire_drive.t_max_n" in capsys.readouterr().out
