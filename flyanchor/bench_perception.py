@@ -3,9 +3,27 @@
 ``run_perception_benchmark`` renders one 848×480 frame with the analytic ray caster, takes the
 ground-truth boxes of the 4 bars (targets) and 4 drone bodies (anchors) and times
 :func:`~flyanchor.recognition.pipeline.recognise_targets` + :func:`~.recognise_anchors` (detector
-excluded). The Open3D reference runs the *same per-box clouds* (back-projected once, outside the
-timed region, so the comparison is conservative) through ``voxel_down_sample`` +
-``cluster_dbscan(eps=tolerance, min_points=1)`` + nearest cluster + centroid (and PCA for bars).
+excluded).
+
+The Open3D reference (:func:`open3d_chain`) does the same per-box work end to end, inside the timed
+region, for the same 8 boxes: shrink the box (same :func:`~.cloud.shrink_box` rule), crop the depth
+image to the shrunk box and mask it to ``[min_range_m, max_range_m]`` (numpy, a few µs), back-project
+the crop with Open3D's own ``PointCloud.create_from_depth_image`` (``PinholeCameraIntrinsic`` with
+the principal point shifted by the crop origin, extrinsic = world → camera, so points come out in the
+world frame), ``voxel_down_sample``, ``cluster_dbscan(eps=cluster_tolerance_m, min_points=1)``
+(= Euclidean clustering), nearest kept cluster by centroid (``min..max_cluster_points`` voxels), and
+``compute_mean_and_covariance`` + eigen-decomposition (PCA) of that cluster for bars, its mean for
+anchors. Cropping (rather than passing a full-size masked image) is the fastest way to use
+Open3D's back-projection, so Open3D is not penalised. Our chain does strictly more work per box: it
+maps the cluster back to its raw points and fits the full target frame (axis radius, percentiles,
+quaternion) / anchor observation. Both chains are timed alternately in the same loop (same
+``repeats``, order swapped every repetition) so machine-load drift hits both alike.
+
+Equivalence is checked once, outside the timed region: for every box both chains must select a
+cluster (or both none) whose voxel-centroid mean agrees within one voxel edge (Open3D anchors its
+voxel grid at the cloud's minimum bound, ours at the world origin, so voxels — and hence centroids —
+can differ slightly). The result is reported as ``open3d_results_match`` /
+``open3d_max_centroid_diff_m``; a mismatch is flagged, never raised.
 """
 
 from __future__ import annotations
@@ -18,9 +36,11 @@ import numpy as np
 
 from flyanchor.frames import look_at_camera
 from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.recognition.cloud import box_to_points
+from flyanchor.recognition.cloud import shrink_box
+from flyanchor.recognition.clustering import voxel_downsample
 from flyanchor.recognition.detection import Detection
 from flyanchor.recognition.pipeline import RecognitionConfig, recognise_anchors, recognise_targets, target_shrink
+from flyanchor.recognition.segment import segment_boxes
 from flyanchor.recognition.target_frame import Rejected
 from flyanchor.synthetic.raycast import Box, Cylinder, Plane, Primitive, instance_bbox, render_depth
 from flyanchor.validate import check_int_at_least
@@ -50,31 +70,66 @@ def build_benchmark_frame(seed: int = 0) -> dict[str, Any]:
             "targets": targets, "anchors": anchors, "primitives": prims}
 
 
-def _open3d_box(o3d: Any, points_world: np.ndarray, p_camera: np.ndarray, cfg: RecognitionConfig, pca: bool) -> np.ndarray:
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_world))
-    down = pcd.voxel_down_sample(cfg.voxel_size_m)
-    labels = np.asarray(down.cluster_dbscan(eps=cfg.cluster_tolerance_m, min_points=1))
-    pts = np.asarray(down.points)
-    n = int(labels.max()) + 1
-    counts = np.bincount(labels, minlength=n)
-    cent = np.stack([np.bincount(labels, weights=pts[:, k], minlength=n) for k in range(3)], axis=1) / counts[:, None]
-    keep = counts >= cfg.min_cluster_points
-    d = np.where(keep, np.linalg.norm(cent - p_camera, axis=1), np.inf)
-    best = int(np.argmin(d))
-    cluster = pts[labels == best]
-    c = cluster.mean(axis=0)
-    if pca:
-        rel = cluster - c
-        np.linalg.eigh(rel.T @ rel / cluster.shape[0])
-    return c
+def open3d_chain(o3d: Any, depth: np.ndarray, K: CameraIntrinsics, T_world_camera: np.ndarray,
+                 boxes: list[tuple[tuple[float, float, float, float], Any, bool]],
+                 cfg: RecognitionConfig) -> list[np.ndarray | None]:
+    """Open3D reference for one frame: per box (box_xyxy, shrink_ratio, pca) → cluster mean (3,) [m; world] or None.
+
+    See the module docstring for the steps. ``depth`` (H, W) float [m].
+    """
+    T_camera_world = np.linalg.inv(T_world_camera)
+    p_camera = T_world_camera[:3, 3]
+    lo, hi = cfg.min_range_m, cfg.max_range_m
+    out: list[np.ndarray | None] = []
+    for box, shrink, pca in boxes:
+        u0, v0, u1, v1 = shrink_box(box, shrink, K.width, K.height)
+        patch = depth[v0:v1, u0:u1]
+        z = np.where((patch >= lo) & (patch <= hi), patch, 0.0).astype(np.float32)  # NaN / inf → 0 (dropped)
+        intr = o3d.camera.PinholeCameraIntrinsic(u1 - u0, v1 - v0, K.fx, K.fy, K.cx - u0, K.cy - v0)
+        pcd = o3d.geometry.PointCloud.create_from_depth_image(
+            o3d.geometry.Image(z), intr, T_camera_world, depth_scale=1.0, depth_trunc=hi)
+        down = pcd.voxel_down_sample(cfg.voxel_size_m)
+        labels = np.asarray(down.cluster_dbscan(eps=cfg.cluster_tolerance_m, min_points=1))
+        if labels.size == 0:
+            out.append(None)
+            continue
+        pts = np.asarray(down.points)
+        n = int(labels.max()) + 1
+        counts = np.bincount(labels, minlength=n)
+        cent = np.stack([np.bincount(labels, weights=pts[:, k], minlength=n) for k in range(3)], axis=1) / counts[:, None]
+        keep = (counts >= cfg.min_cluster_points) & (counts <= cfg.max_cluster_points)
+        if not keep.any():
+            out.append(None)
+            continue
+        best = int(np.argmin(np.where(keep, np.linalg.norm(cent - p_camera, axis=1), np.inf)))
+        cluster = down.select_by_index(np.flatnonzero(labels == best))
+        mean, cov = cluster.compute_mean_and_covariance()
+        if pca:
+            np.linalg.eigh(cov)
+        out.append(np.asarray(mean))
+    return out
+
+
+def _our_cluster_means(depth: np.ndarray, K: CameraIntrinsics, T: np.ndarray,
+                       boxes: list[tuple[tuple[float, float, float, float], Any, bool]],
+                       cfg: RecognitionConfig) -> list[np.ndarray | None]:
+    """Voxel-centroid mean (3,) [m; world] of the cluster our chain selects per box (None if none)."""
+    segs = segment_boxes(
+        depth, K, [np.asarray(b) for b, _, _ in boxes], T, shrink_ratios=[s for _, s, _ in boxes],
+        voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
+        min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
+        min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, nearest_mode=cfg.nearest_mode)
+    return [None if s.reason else voxel_downsample(s.points_world, cfg.voxel_size_m).mean(axis=0) for s in segs]
 
 
 def run_perception_benchmark(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
     """Time full recognition of 4 target + 4 anchor boxes over ``repeats`` runs [ms]; compare with Open3D.
 
-    Returns ``perception_ms_median``, ``perception_ms_p90``, ``open3d_ms_median``, ``ratio_vs_open3d``
-    (ours / Open3D), ``open3d_version`` (Open3D keys are None, plus ``open3d_error``, if it is missing)
-    and ``n_targets_ok`` / ``n_anchors_ok`` (non-rejected results).
+    Returns ``perception_ms_median``, ``perception_ms_p90``, ``open3d_ms_median``, ``open3d_ms_p90``,
+    ``ratio_vs_open3d`` (ours / Open3D medians), ``open3d_version``, ``open3d_results_match`` (both
+    chains pick the same clusters: centroids within one voxel), ``open3d_max_centroid_diff_m``
+    (Open3D keys are None, plus ``open3d_error``, if it is missing) and ``n_targets_ok`` /
+    ``n_anchors_ok`` (non-rejected results).
     """
     n_rep = check_int_at_least("repeats", repeats, 1)
     frame = build_benchmark_frame(seed)
@@ -86,14 +141,7 @@ def run_perception_benchmark(repeats: int = 30, seed: int = 0) -> dict[str, Any]
         return recognise_targets(depth, targets, K, T, cfg), recognise_anchors(depth, anchors, K, T, cfg)
 
     res_t, res_a = ours()  # warm-up
-    times = []
-    for _ in range(n_rep):
-        t0 = time.perf_counter()
-        ours()
-        times.append(1e3 * (time.perf_counter() - t0))
     out: dict[str, Any] = {
-        "perception_ms_median": float(np.median(times)),
-        "perception_ms_p90": float(np.percentile(times, 90)),
         "n_boxes": len(targets) + len(anchors),
         "n_targets_ok": sum(not isinstance(r, Rejected) for r in res_t),
         "n_anchors_ok": sum(not isinstance(r, Rejected) for r in res_a),
@@ -101,24 +149,37 @@ def run_perception_benchmark(repeats: int = 30, seed: int = 0) -> dict[str, Any]
     try:
         import open3d as o3d  # lazy: optional dependency
     except Exception as exc:  # noqa: BLE001 - any import failure (missing libusb, wheel) is reported
-        out.update(open3d_ms_median=None, ratio_vs_open3d=None, open3d_version=None, open3d_error=str(exc))
+        o3d = None
+        out.update(open3d_ms_median=None, open3d_ms_p90=None, ratio_vs_open3d=None, open3d_version=None,
+                   open3d_results_match=None, open3d_max_centroid_diff_m=None, open3d_error=str(exc))
+    boxes = [(d.box_xyxy, target_shrink(d.box_xyxy, cfg), True) for d in targets]
+    boxes += [(d.box_xyxy, cfg.anchor_shrink_ratio, False) for d in anchors]
+
+    def theirs() -> list[np.ndarray | None]:
+        return open3d_chain(o3d, depth, K, T, boxes, cfg)
+
+    times, o3d_times = [], []
+    if o3d is not None:
+        theirs()  # warm-up
+    for rep in range(n_rep):
+        order = [(ours, times), (theirs, o3d_times)] if o3d is not None else [(ours, times)]
+        for fn, acc in (order if rep % 2 == 0 else order[::-1]):
+            t0 = time.perf_counter()
+            fn()
+            acc.append(1e3 * (time.perf_counter() - t0))
+    out["perception_ms_median"] = float(np.median(times))
+    out["perception_ms_p90"] = float(np.percentile(times, 90))
+    if o3d is None:
         return out
-    p_camera = T[:3, 3]
-    clouds = [(box_to_points(depth, K, d.box_xyxy, T, shrink_ratio=target_shrink(d.box_xyxy, cfg),
-                             min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m), True) for d in targets]
-    clouds += [(box_to_points(depth, K, d.box_xyxy, T, shrink_ratio=cfg.anchor_shrink_ratio,
-                              min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m), False) for d in anchors]
-    for pts, pca in clouds:
-        _open3d_box(o3d, pts, p_camera, cfg, pca)  # warm-up
-    o3d_times = []
-    for _ in range(n_rep):
-        t0 = time.perf_counter()
-        for pts, pca in clouds:
-            _open3d_box(o3d, pts, p_camera, cfg, pca)
-        o3d_times.append(1e3 * (time.perf_counter() - t0))
     o3d_med = float(np.median(o3d_times))
-    out.update(open3d_ms_median=o3d_med, ratio_vs_open3d=out["perception_ms_median"] / o3d_med,
-               open3d_version=str(o3d.__version__))
+    # Equivalence (outside the timed region): same cluster per box, centroids within one voxel.
+    mine, ref = _our_cluster_means(depth, K, T, boxes, cfg), theirs()
+    diffs = [0.0 if a is None and b is None else (np.inf if a is None or b is None else float(np.linalg.norm(a - b)))
+             for a, b in zip(mine, ref)]
+    max_diff = max(diffs) if diffs else 0.0
+    out.update(open3d_ms_median=o3d_med, open3d_ms_p90=float(np.percentile(o3d_times, 90)),
+               ratio_vs_open3d=out["perception_ms_median"] / o3d_med, open3d_version=str(o3d.__version__),
+               open3d_results_match=bool(max_diff <= cfg.voxel_size_m), open3d_max_centroid_diff_m=max_diff)
     return out
 
 

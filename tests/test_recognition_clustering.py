@@ -140,3 +140,48 @@ def test_nearest_cluster_centroid_vs_point() -> None:
     assert nearest_cluster(pts, labels, 2, np.zeros(3))[0] == 1
     assert nearest_cluster(pts, labels, 2, np.zeros(3), mode="point")[0] == 0
     assert nearest_cluster(pts, labels, 0, np.zeros(3)) == (-1, float("inf"))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_component_roots_fast_path_equals_brute_force_radius_graph(seed: int) -> None:
+    """The oriented-edge core (fed by ``query_pairs``) and the public function (any orientation, duplicates)
+    both give the smallest index of each brute-force connected component of the radius graph."""
+    from scipy.spatial import cKDTree
+
+    from flyanchor.recognition.clustering import _component_roots
+
+    rng = np.random.default_rng(seed)
+    # Voxel centroids of a few noisy patches, as in the recogniser (tolerance = 3 voxels).
+    raw = np.concatenate([rng.normal(0.0, 0.04, (600, 3)) * [1.0, 1.0, 0.1] + c
+                          for c in rng.uniform(-0.3, 0.3, (6, 3))])
+    pts = voxel_downsample(raw, 0.01)
+    tol = 0.03
+    ref = brute_force_components(pts, tol)
+    expected = np.empty(len(pts), dtype=np.intp)
+    for comp in ref:
+        expected[list(comp)] = min(comp)
+    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
+    assert np.all(pairs[:, 0] < pairs[:, 1])  # the orientation the fast path relies on
+    np.testing.assert_array_equal(_component_roots(len(pts), pairs[:, 0], pairs[:, 1]), expected)
+    flip = rng.random(len(pairs)) < 0.5
+    i = np.where(flip, pairs[:, 1], pairs[:, 0])
+    j = np.where(flip, pairs[:, 0], pairs[:, 1])
+    dup = rng.integers(0, len(pairs), len(pairs) // 4)
+    np.testing.assert_array_equal(
+        connected_component_roots(len(pts), np.r_[i, j[dup]], np.r_[j, i[dup]]), expected)
+    labels, n = euclidean_cluster_labels(pts, tol)
+    assert n == len(ref) > 1
+    assert {frozenset(np.nonzero(labels == k)[0].tolist()) for k in range(n)} == set(ref)
+    assert connected_component_roots(5, np.empty(0, int), np.empty(0, int)).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_voxel_keys_match_integer_cells() -> None:
+    from flyanchor.recognition.clustering import voxel_keys
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-2.0, 3.0, (5000, 3)) + [1.0e4, 0.0, 0.0] * rng.integers(0, 3, (5000, 1))
+    vs = 0.01
+    cells = np.floor(pts * (1.0 / vs)).astype(np.int64)
+    cells -= cells.min(axis=0)
+    dims = cells.max(axis=0) + 1
+    np.testing.assert_array_equal(voxel_keys(pts, vs), (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2])

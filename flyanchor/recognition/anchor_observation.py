@@ -41,6 +41,12 @@ def estimate_anchor_position(
     cam = check_vector("p_world_camera", p_world_camera, 3)
     n_min = check_int_at_least("min_points", min_points, 1)
     offset = check_positive("surface_offset_m", surface_offset_m, allow_zero=True)
+    return _estimate_anchor_position(pts, cam, label, n_min, offset)
+
+
+def _estimate_anchor_position(pts: NDArray[np.float64], cam: NDArray[np.float64], label: str, n_min: int,
+                              offset: float) -> AnchorObservation | Rejected:
+    """Unchecked core of :func:`estimate_anchor_position` (finite (N, 3) float64 points)."""
     n = pts.shape[0]
     if n < n_min:
         return Rejected(f"too few points: {n} < min_points={n_min}", label, n)

@@ -7,6 +7,8 @@ limits apply to the z-depth (distance along the optical axis), which is what the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -63,12 +65,14 @@ def shrink_box(
         rx = ry = _check_ratio("shrink_ratio", shrink_ratio)
     if box[2] <= 0 or box[3] <= 0 or box[0] >= width or box[1] >= height:
         raise ValueError(f"box_xyxy {box.tolist()} lies outside the {width}x{height} image")
-    cu, cv = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
-    hw, hh = 0.5 * rx * (box[2] - box[0]), 0.5 * ry * (box[3] - box[1])
-    u0 = int(np.clip(np.floor(cu - hw + 0.5), 0, width - 1))
-    v0 = int(np.clip(np.floor(cv - hh + 0.5), 0, height - 1))
-    u1 = int(np.clip(np.floor(cu + hw + 0.5), u0 + 1, width))
-    v1 = int(np.clip(np.floor(cv + hh + 0.5), v0 + 1, height))
+    x1, y1, x2, y2 = box.tolist()
+    cu, cv = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
+    hw, hh = 0.5 * rx * (x2 - x1), 0.5 * ry * (y2 - y1)
+    # Python scalar math (same values as np.clip(np.floor(...)), without the per-call ufunc overhead).
+    u0 = min(max(math.floor(cu - hw + 0.5), 0), width - 1)
+    v0 = min(max(math.floor(cv - hh + 0.5), 0), height - 1)
+    u1 = min(max(math.floor(cu + hw + 0.5), u0 + 1), width)
+    v1 = min(max(math.floor(cv + hh + 0.5), v0 + 1), height)
     return u0, v0, u1, v1
 
 

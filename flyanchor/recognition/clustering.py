@@ -24,15 +24,22 @@ from flyanchor.validate import check_int_at_least, check_points, check_positive,
 
 def voxel_keys(points: NDArray[np.float64], voxel_size: float) -> NDArray[np.int64]:
     """One int64 key (N,) per point identifying its voxel of edge ``voxel_size`` [m] (same key ⇔ same voxel)."""
-    cells = np.floor(points * (1.0 / voxel_size)).astype(np.int64)
-    if cells.shape[0] == 0:
+    if points.shape[0] == 0:
         return np.empty(0, dtype=np.int64)
-    cells -= cells.min(axis=0)
-    dims = cells.max(axis=0) + 1
+    # floor(p / voxel) per coordinate, in float (exact for |cell| < 2**53), then shifted to start at 0.
+    # floor and the scaling are monotone, so the per-axis minimum / maximum are those of the points.
+    inv = 1.0 / voxel_size
+    cells_f = np.floor(points * inv)
+    lo = np.floor(points.min(axis=0) * inv)
+    hi = np.floor(points.max(axis=0) * inv)
+    dims = (hi - lo + 1.0).astype(np.int64)
     if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
         # Astronomically sparse cloud: fall back to row-unique on the integer cells.
-        _, keys = np.unique(cells, axis=0, return_inverse=True)
+        cells = cells_f.astype(np.int64)
+        _, keys = np.unique(cells - cells.min(axis=0), axis=0, return_inverse=True)
         return keys.reshape(-1).astype(np.int64)
+    cells_f -= lo
+    cells = cells_f.astype(np.int64)
     return (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
 
 
@@ -56,7 +63,9 @@ def _voxel_downsample(pts: NDArray[np.float64], vs: float) -> tuple[NDArray[np.f
     if pts.shape[0] == 0:
         return np.empty((0, 3)), np.empty(0, dtype=np.intp)
     keys = voxel_keys(pts, vs)
-    order = np.argsort(keys, kind="stable")
+    # Ties (points of one voxel) may come in any order: group ids, inverse and the bincount sums
+    # (taken in input order) do not depend on it, so the faster unstable sort gives identical output.
+    order = np.argsort(keys)
     sorted_keys = keys[order]
     first = np.empty(sorted_keys.size, dtype=bool)
     first[0] = True
@@ -83,24 +92,32 @@ def connected_component_roots(n: int, i: NDArray[np.intp], j: NDArray[np.intp]) 
     matrix for the small per-box graphs of the recogniser, and equivalent to
     ``scipy.sparse.csgraph.connected_components`` as a partition.
     """
-    parent = np.arange(n, dtype=np.intp)
     i = np.asarray(i, dtype=np.intp)
     j = np.asarray(j, dtype=np.intp)
-    while i.size:
-        pi, pj = parent[i], parent[j]
-        open_edges = pi != pj
-        if not open_edges.all():
-            i, j, pi, pj = i[open_edges], j[open_edges], pi[open_edges], pj[open_edges]
-            if not i.size:
-                break
-        # parent[x] <= x always holds, so hooking larger roots to smaller ones never makes a cycle.
-        np.minimum.at(parent, np.maximum(pi, pj), np.minimum(pi, pj))
+    return _component_roots(n, np.minimum(i, j), np.maximum(i, j))
+
+
+def _component_roots(n: int, lo: NDArray[np.intp], hi: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Core of :func:`connected_component_roots` for edges already oriented ``lo <= hi`` (as ``query_pairs`` gives)."""
+    parent = np.arange(n, dtype=np.intp)
+    if lo.size == 0:
+        return parent
+    # First round: every node is its own root, so hooking needs no gathers.
+    np.minimum.at(parent, hi, lo)
+    i, j = lo, hi
+    while True:
+        # Compress: parent[x] <= x always holds, so hooking larger roots to smaller ones never makes a cycle.
         while True:
             grand = parent[parent]
             if np.array_equal(grand, parent):
                 break
             parent = grand
-    return parent
+        pi, pj = parent[i], parent[j]
+        open_edges = pi != pj
+        if not open_edges.any():
+            return parent
+        i, j, pi, pj = i[open_edges], j[open_edges], pi[open_edges], pj[open_edges]
+        np.minimum.at(parent, np.maximum(pi, pj), np.minimum(pi, pj))
 
 
 def euclidean_cluster_labels(
@@ -131,8 +148,8 @@ def _euclidean_cluster_labels(pts: NDArray[np.float64], tol: float, lo: int, hi:
     n = pts.shape[0]
     if n == 0:
         return np.empty(0, dtype=np.intp), 0
-    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
-    roots = connected_component_roots(n, pairs[:, 0], pairs[:, 1])
+    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")  # rows (i, j) with i < j
+    roots = _component_roots(n, pairs[:, 0], pairs[:, 1])
     # Roots are the smallest index of each component: numbering them in increasing order gives
     # components ordered by their first point, and a stable sort on size keeps that as tie rule.
     is_root = roots == np.arange(n)

@@ -15,12 +15,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from flyanchor.recognition.anchor_observation import AnchorObservation, estimate_anchor_position
+from flyanchor.recognition.anchor_observation import AnchorObservation, _estimate_anchor_position
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import check_depth_image
 from flyanchor.recognition.detection import Detection, check_box
 from flyanchor.recognition.segment import BoxSegment, segment_boxes
-from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
+from flyanchor.recognition.target_frame import UP_WORLD_UNIT, Rejected, TargetObservation, _estimate_target_frame
 from flyanchor.validate import check_positive, check_transform
 
 
@@ -127,12 +127,12 @@ def recognise_targets(
             continue
         pts = seg.points_world
         z_mean = float(np.mean((pts - p_camera) @ T[:3, 2])) if pts.shape[0] else 1.0
+        # Config fields are validated by pydantic and the points are finite: skip re-validation per box.
         out.append(
-            estimate_target_frame(
-                pts, p_camera, label=det.label, min_points=config.min_target_points,
-                max_axis_tilt_deg=config.max_axis_tilt_deg, min_eigen_ratio=config.min_eigen_ratio,
-                pixel_footprint_m=intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
-                use_circle_fit=config.use_circle_fit,
+            _estimate_target_frame(
+                pts, p_camera, det.label, config.min_target_points, float(config.max_axis_tilt_deg),
+                float(config.min_eigen_ratio), intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
+                config.use_circle_fit, UP_WORLD_UNIT,
             )
         )
     return out
@@ -159,9 +159,8 @@ def recognise_anchors(
             out.append(Rejected(seg.reason, det.label, 0))
             continue
         out.append(
-            estimate_anchor_position(
-                seg.points_world, p_camera, label=det.label, min_points=config.min_anchor_points,
-                surface_offset_m=config.anchor_surface_offset_m,
+            _estimate_anchor_position(
+                seg.points_world, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m)
             )
         )
     return out

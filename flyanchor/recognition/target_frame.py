@@ -137,6 +137,18 @@ def estimate_target_frame(
     footprint = check_positive("pixel_footprint_m", pixel_footprint_m, allow_zero=True)
     up = check_vector("up_world", up_world, 3)
     up = up / np.linalg.norm(up)
+    return _estimate_target_frame(pts, cam, label, n_min, tilt_max, ratio_min, footprint, use_circle_fit, up)
+
+
+#: Default ``up_world``, validated and normalised once (what :func:`estimate_target_frame` computes).
+UP_WORLD_UNIT: NDArray[np.float64] = check_vector("up_world", Z_UP_WORLD, 3) / np.linalg.norm(check_vector("up_world", Z_UP_WORLD, 3))
+
+
+def _estimate_target_frame(
+    pts: NDArray[np.float64], cam: NDArray[np.float64], label: str, n_min: int, tilt_max: float,
+    ratio_min: float, footprint: float, use_circle_fit: bool, up: NDArray[np.float64],
+) -> TargetObservation | Rejected:
+    """Unchecked core of :func:`estimate_target_frame` (finite (N, 3) float64 points, unit ``up``)."""
     n = pts.shape[0]
     if n < n_min:
         return Rejected(f"too few points: {n} < min_points={n_min}", label, n)
