@@ -36,7 +36,7 @@ def test_anchor_centroid_near_box_centre_with_wall_behind(distance: float) -> No
     w, h = box[2] - box[0], box[3] - box[1]
     loose = (box[0] - 0.3 * w, box[1] - 0.3 * h, box[2] + 0.3 * w, box[3] + 0.3 * h)
     depth = render.depth_m
-    cfg = RecognitionConfig()
+    cfg = RecognitionConfig(anchor_surface_offset_m=0.0)  # the paper: raw centroid
     obs = recognise_anchors(depth, [Detection(loose, "anchor", 0.9)], K, T, cfg)[0]
     assert isinstance(obs, AnchorObservation), obs
     # The wall is in the box (and is the larger cluster) but is not chosen.

@@ -143,3 +143,17 @@ def test_batched_segmentation_equals_one_box_at_a_time(scene: dict, mode: str) -
         assert (seg.n_box_points, seg.n_voxels, seg.n_clusters, seg.reason) == (one.n_box_points, one.n_voxels, one.n_clusters, one.reason)
         np.testing.assert_allclose(seg.points_world, one.points_world)
     assert batch[0].points_world.shape[0] > 100 and batch[2].points_world.shape[0] > 50
+
+
+def test_target_box_touching_the_image_border_is_rejected_as_truncated() -> None:
+    from flyanchor.recognition.camera_model import CameraIntrinsics
+    from flyanchor.recognition.pipeline import RecognitionConfig, recognise_targets
+    from flyanchor.recognition.target_frame import Rejected
+
+    K = CameraIntrinsics.from_fov(160, 120, 87.0, 58.0)
+    depth = np.full((120, 160), 2.0)
+    out = recognise_targets(depth, np.array([[0.0, 50.0, 60.0, 60.0]]), K, np.eye(4), labels=["bar"])[0]
+    assert isinstance(out, Rejected) and "image border" in out.reason and "(0.0, 50.0, 60.0, 60.0)" in out.reason
+    # With the check disabled the same box goes on to the cloud stages (and fails there for other reasons or passes).
+    out2 = recognise_targets(depth, np.array([[0.0, 50.0, 60.0, 60.0]]), K, np.eye(4), RecognitionConfig(border_margin_px=None), labels=["bar"])[0]
+    assert not (isinstance(out2, Rejected) and "image border" in out2.reason)

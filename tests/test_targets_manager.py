@@ -194,3 +194,19 @@ def test_config_is_strict_and_frozen() -> None:
     cfg = TargetsConfig()
     with pytest.raises(ValidationError):
         cfg.c_target_m = 1.0  # type: ignore[misc]
+
+
+def test_axis_association_merges_a_fragment_of_a_long_bar_and_point_mode_does_not() -> None:
+    from flyanchor.targets.manager import TargetObservation as Obs, TargetsConfig, TargetsManager
+
+    q = Rotation.identity().as_quat()  # target y along world y
+    whole = Obs(np.array([2.0, 0.0, 1.5]), q, label="bar", visible_length_m=1.0)
+    fragment = Obs(np.array([2.0, 0.38, 1.5]), q, label="bar", visible_length_m=0.2)  # 0.38 m along the bar
+    beside = Obs(np.array([2.0, 0.0, 1.85]), q, label="bar", visible_length_m=1.0)  # 0.35 m above: another bar
+    axis = TargetsManager(TargetsConfig(association="axis"))
+    assert axis.observe(whole) == axis.observe(fragment) and len(axis) == 1
+    assert axis.observe(beside) != 0 and len(axis) == 2
+    point = TargetsManager(TargetsConfig(association="point"))
+    point.observe(whole)
+    point.observe(fragment)
+    assert len(point) == 2

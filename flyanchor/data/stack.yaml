@@ -25,7 +25,8 @@ recognition:
   min_eigen_ratio: 3.0  # required ratio of the two largest PCA eigenvalues [-]
   use_circle_fit: false  # try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)
   min_anchor_points: 10  # fewest raw points in an anchor cluster [points]
-  anchor_surface_offset_m: 0.0  # shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper
+  border_margin_px: 2  # target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)
+  anchor_surface_offset_m: 0.03  # shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre
 # targets manager (Kalman filter per target)
 targets:
   c_target_m: 0.3  # Association radius c_target [m]: an observation closer than this to a known target's position updates it, otherwise a new target is registered.
@@ -38,6 +39,7 @@ targets:
   converged_position_trace_m2: 0.001  # A target is converged when trace(P_position) [m²] is at most this ...
   converged_rotation_trace_rad2: 0.01  # ... and trace(P_rotation) [rad²] is at most this ...
   converged_min_observations: 5  # ... and it has been observed at least this many times.
+  association: axis  # How c_target is measured: 'point' = distance between frame origins (the paper); 'axis' = distance to the known target's axis segment (its visible length along y), so a partly visible piece of a long bar is not registered as a new target.
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
 # tying trajectory planner
 planner:

@@ -44,7 +44,8 @@ class RecognitionConfig(BaseModel):
     min_eigen_ratio: float = Field(3.0, ge=1.0, allow_inf_nan=False, description="required ratio of the two largest PCA eigenvalues [-]")
     use_circle_fit: bool = Field(False, description="try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)")
     min_anchor_points: int = Field(10, ge=1, description="fewest raw points in an anchor cluster [points]")
-    anchor_surface_offset_m: float = Field(0.0, ge=0.0, allow_inf_nan=False, description="shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper")
+    border_margin_px: int | None = Field(2, ge=0, description="target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)")
+    anchor_surface_offset_m: float = Field(0.03, ge=0.0, allow_inf_nan=False, description="shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre")
 
     @model_validator(mode="after")
     def _check_bounds(self) -> "RecognitionConfig":
@@ -121,7 +122,13 @@ def recognise_targets(
     p_camera = T[:3, 3]
     out: list[TargetObservation | Rejected] = []
     segments = _segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets], config, scale)
+    margin = config.border_margin_px
     for det, seg in zip(dets, segments):
+        x1, y1, x2, y2 = det.box_xyxy
+        if margin is not None and (x1 <= margin or y1 <= margin or x2 >= intrinsics.width - margin or y2 >= intrinsics.height - margin):
+            out.append(Rejected(f"box {tuple(round(v, 1) for v in det.box_xyxy)} touches the image border "
+                                f"(margin {margin} px): target truncated", det.label, 0))
+            continue
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
             continue

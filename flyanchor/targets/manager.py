@@ -94,6 +94,11 @@ class TargetsConfig(BaseModel):
     converged_min_observations: int = Field(
         5, ge=1, description="... and it has been observed at least this many times."
     )
+    association: Literal["point", "axis"] = Field(
+        "axis", description="How c_target is measured: 'point' = distance between frame origins (the paper); "
+        "'axis' = distance to the known target's axis segment (its visible length along y), so a partly "
+        "visible piece of a long bar is not registered as a new target."
+    )
     twin_axis: Literal["x", "y", "z"] | None = Field(
         "z", description="Target-frame axis of the half-turn symmetry (bar seen from its other side); "
         "None disables twin handling."
@@ -323,10 +328,22 @@ class TargetsManager:
         for tid, f in self._filters.items():
             if not f.compatible(obs.label):
                 continue
-            d = float(np.linalg.norm(obs.p_world - f.p_world))
+            d = self._distance(obs, f)
             if d < best_d:
                 best_id, best_d = tid, d
         return best_id
+
+    def _distance(self, obs: TargetObservation, f: TargetFilter) -> float:
+        """Association distance [m] from ``obs`` to filter ``f`` (see ``TargetsConfig.association``)."""
+        r = obs.p_world - f.p_world
+        if self.config.association == "point":
+            return float(np.linalg.norm(r))
+        y_world = f.R_world_target.apply([0.0, 1.0, 0.0])
+        along = float(r @ y_world)
+        perp = float(np.linalg.norm(r - along * y_world))
+        half = 0.5 * max(f.visible_length_m or 0.0, obs.visible_length_m or 0.0)
+        beyond = max(0.0, abs(along) - half)
+        return math.hypot(perp, beyond)
 
     def observe(self, obs: TargetObservation) -> int:
         """Fuse one observation (update the associated target or register a new one); returns its id."""
