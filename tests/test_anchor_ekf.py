@@ -436,3 +436,94 @@ def test_invalid_arguments_raise_with_value() -> None:
         AnchorEkfConfig(c_anchor_m=-0.3)
     with pytest.raises(ValidationError):
         AnchorEkfConfig(c_anchor=0.3)  # type: ignore[call-arg]
+
+
+# --------------------------------------------------------------------------------------------------
+# Fast path vs plain formulation
+# --------------------------------------------------------------------------------------------------
+
+
+def test_fast_filter_matches_plain_formulation_over_a_mixed_sequence() -> None:
+    """Many predict/update steps (both, camera-only, odometry-only, wrapping yaws) against the plain
+    F P Fᵀ + G Q Gᵀ prediction and the textbook update built from h / jacobian_h."""
+    rng = np.random.default_rng(11)
+    cfg = AnchorEkfConfig()
+    R = np.diag([cfg.camera_sigma_m**2] * 3 + [cfg.odom_p_sigma_m**2] * 3 + [cfg.odom_v_sigma_mps**2] * 3
+                + [cfg.odom_theta_sigma_rad**2])
+    f = AnchorEkf(T_WORLD_INIT, cfg)
+    x = _random_state(rng)
+    x[6] = math.pi - 0.01  # near the wrap so the angle states cross ±π during the run
+    A = rng.normal(size=(11, 11))
+    P = 0.01 * (A @ A.T) + 1e-3 * np.eye(11)
+    f.set_state(x, P)
+    x_true = x.copy()
+    rows_of = {"both": np.arange(10), "camera": np.arange(3), "odom": np.arange(3, 10)}
+    for k in range(200):
+        dt = [1.0 / 30.0, 0.05, 0.02][k % 3]
+        F = f.transition_matrix(dt)
+        G, Q = f.process_noise(dt)
+        x, P = F @ x, F @ P @ F.T + G @ Q @ G.T
+        f.predict(dt)
+        np.testing.assert_allclose(f.x, x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(f.P, P, rtol=1e-10, atol=1e-14)
+        x_true[6] += 0.03  # the drone keeps turning
+        z = h(x_true) + rng.normal(0.0, 0.01, 10)
+        which = ["both", "camera", "odom"][k % 3]
+        cam = z[0:3] if which != "odom" else None
+        od = AnchorOdometry(z[3:6], z[6:9], float(z[9])) if which != "camera" else None
+        assert f.update(cam, od, gate=False) == which
+        rows = rows_of[which]
+        x, P = _reference_update(x, P, z, R, rows)
+        P = 0.5 * (P + P.T)
+        for i in (6, 10):
+            x[i] = wrap_angle(float(x[i]))
+        np.testing.assert_allclose(f.x, x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(f.P, P, rtol=1e-9, atol=1e-14)
+        assert np.array_equal(f.P, f.P.T)
+        x, P = f.x, f.P  # re-anchor the reference on the filter to keep rounding from accumulating
+
+
+def test_fast_input_paths_match_generic_inputs() -> None:
+    """float64 arrays take the fast path; lists, int and float32 arrays go through check_vector; all agree."""
+    cam = np.array([1.03125, 2.015625, 1.0])  # exact in float32 too
+    od = AnchorOdometry(np.array([0.4, 0.1, 1.0]), np.array([0.1, 0.0, 0.0]), 0.2)
+    variants = [
+        (cam, od),
+        (cam.tolist(), AnchorOdometry(od.p_odom.tolist(), od.v_odom.tolist(), od.yaw_odom)),  # type: ignore[arg-type]
+        (np.stack([cam, cam], axis=1)[:, 0], od),  # strided float64 view
+        (cam.astype(np.float32), AnchorOdometry(od.p_odom, od.v_odom.astype(np.int64) + od.v_odom, od.yaw_odom)),
+    ]
+    results = []
+    for c, o in variants:
+        f, _ = _diag_state_filter()
+        f.predict(0.03)
+        assert f.update(c, o) == "both"
+        results.append((f.x, f.P, f.last_nis))
+    for x, P, nis in results[1:]:
+        np.testing.assert_array_equal(x, results[0][0])
+        np.testing.assert_array_equal(P, results[0][1])
+        assert nis == results[0][2]
+    f, _ = _diag_state_filter()
+    with pytest.raises(ValueError, match="camera_p_world.*inf"):
+        f.update(np.array([1.0, np.inf, 1.0]))
+    with pytest.raises(ValueError, match=r"camera_p_world.*shape \(4,\)"):
+        f.update(np.zeros(4))
+    with pytest.raises(ValueError, match="odom.p_odom.*nan"):
+        f.update(None, AnchorOdometry(np.array([0.0, np.nan, 0.0]), np.zeros(3), 0.0))
+    assert f.update(np.array([1.0, 2.0, 1.0], dtype=np.float32)) == "camera"  # converted, not rejected
+
+
+def test_state_accessors_are_copies_and_set_state_does_not_alias() -> None:
+    f, x0 = _diag_state_filter()
+    x_in = x0.copy()
+    P_in = np.eye(11) * 0.01
+    f.set_state(x_in, P_in)
+    x_in[:] = 99.0
+    P_in[:] = 99.0
+    np.testing.assert_array_equal(f.x, x0)
+    np.testing.assert_array_equal(f.P, np.eye(11) * 0.01)
+    x_out = f.x
+    f.predict(0.1)
+    f.update([1.0, 2.0, 1.0])
+    np.testing.assert_array_equal(x_out, x0)  # earlier copies are not updated in place
+    assert f.yaw_world == pytest.approx(yaw_world(f.x))

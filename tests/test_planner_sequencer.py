@@ -72,3 +72,25 @@ def test_reset_and_validation(path: np.ndarray) -> None:
         WaypointSequencer(np.zeros((6, 2)), reach_radius_m=0.1)
     with pytest.raises(ValueError):
         seq.path_world[0, 0] = 1.0  # read-only
+
+
+def test_fast_reach_test_matches_plain_norms(path: np.ndarray) -> None:
+    """The float reach test agrees with the plain np.linalg.norm formulation (away from the boundary)."""
+    rng = np.random.default_rng(5)
+    r, vmax = 0.05, 0.1
+    seq = WaypointSequencer(path, reach_radius_m=r, max_reach_speed_mps=vmax)
+    for _ in range(3000):
+        j = int(rng.integers(len(path)))
+        seq._index = j  # probe every waypoint
+        p = path[j] + rng.normal(0.0, 0.04, 3)
+        v = rng.normal(0.0, 0.07, 3)
+        d, s = float(np.linalg.norm(p - path[j])), float(np.linalg.norm(v))
+        if abs(d - r) < 1e-12 or abs(s - vmax) < 1e-12:
+            continue
+        assert seq.is_reached(p, v) == (d <= r and s <= vmax)
+        assert seq.is_reached(p.tolist(), v.tolist()) == (d <= r and s <= vmax)
+    seq.reset()
+    with pytest.raises(ValueError, match="p_world.*nan"):
+        seq.update(np.array([0.0, np.nan, 0.0]), np.zeros(3))
+    with pytest.raises(ValueError, match="v_world.*inf"):
+        seq.update(path[0], np.array([np.inf, 0.0, 0.0]))

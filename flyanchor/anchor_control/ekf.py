@@ -62,6 +62,7 @@ from typing import Literal, Protocol, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.linalg import lapack
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
@@ -218,6 +219,45 @@ def _check_finite_vec3(name: str, value: ArrayLike) -> NDArray[np.float64]:
     return check_vector(name, value, 3)
 
 
+_F64 = np.dtype(np.float64)
+_TWO_PI = 2.0 * math.pi
+
+
+def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+    """``check_vector(name, value, 3)`` as three Python floats, with a fast path for float64 (3,) arrays
+    (same errors: anything else, or a non-finite entry, goes through :func:`check_vector`)."""
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
+        a, b, c = value.tolist()
+        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+            return a, b, c
+    a, b, c = check_vector(name, value, 3).tolist()
+    return a, b, c
+
+
+def _solve_spd(S: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``S⁻¹ rhs`` for the innovation covariance ``S`` (symmetric positive definite: R > 0, P ⪰ 0).
+
+    One LAPACK call (Cholesky, ``dposv``) instead of :func:`numpy.linalg.solve`'s wrapper; falls back
+    to LU (``dgesv``) if rounding made ``S`` numerically indefinite.
+    """
+    _, sol, info = _dposv(S, rhs)
+    if info == 0:
+        return sol
+    _, _, sol, info = _dgesv(S, rhs)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"singular innovation covariance S (LAPACK info {info})")
+    return sol
+
+
+_dposv = lapack.dposv
+_dgesv = lapack.dgesv
+# Flat indices into H (10, 11) of the state-dependent entries, in the order _correct writes them:
+# T(φ) in H[3:5, 0:2] and H[6:8, 3:5], then the φ column H[3, 10], H[4, 10], H[6, 10], H[7, 10].
+_H_VAR_FLAT = np.array([3 * 11 + 0, 3 * 11 + 1, 4 * 11 + 0, 4 * 11 + 1,
+                        6 * 11 + 3, 6 * 11 + 4, 7 * 11 + 3, 7 * 11 + 4,
+                        3 * 11 + 10, 4 * 11 + 10, 6 * 11 + 10, 7 * 11 + 10])
+
+
 class AnchorEkf:
     """EKF of one flying anchor (one instance per drone). See the module docstring for the model.
 
@@ -234,21 +274,36 @@ class AnchorEkf:
         self._init_z_world = self.T_world_init[:3, 2].copy()
         self._init_yaw_world = yaw_of_rotation(Rotation.from_matrix(self.T_world_init[:3, :3]))
 
+        # x and P are fixed buffers (always updated in place), so views of them can be kept.
         self._x = np.zeros(STATE_DIM)
         self._P = np.eye(STATE_DIM)
+        self._x_p, self._x_v = self._x[IP], self._x[IV]
+        self._P_rows_p, self._P_rows_v = self._P[0:3, :], self._P[3:6, :]
+        self._P_cols_p, self._P_cols_v = self._P[:, 0:3], self._P[:, 3:6]
+        self._tmp3 = np.empty(3)
+        self._tmp_rows = np.empty((3, STATE_DIM))
+        self._tmp_cols = np.empty((STATE_DIM, 3))
         self._initialized = False
         self._pending_camera: NDArray[np.float64] | None = None
         self._pending_odom: NDArray[np.float64] | None = None  # (7,) p_odom, v_odom, yaw
 
         self._H = _constant_jacobian()
-        self._z = np.empty(OBS_DIM)
-        self._hx = np.empty(OBS_DIM)
+        self._H_flat = self._H.reshape(-1)  # view, for writing the state-dependent entries at once
+        self._H[3:6, 0:3] = np.eye(3)  # T(0); the z row of T never changes
+        self._H[6:9, 3:6] = np.eye(3)
         self._r_diag = np.array(
             [c.camera_sigma_m**2] * 3 + [c.odom_p_sigma_m**2] * 3 + [c.odom_v_sigma_mps**2] * 3
             + [c.odom_theta_sigma_rad**2]
         )  # diagonal of R (10,)
         self._I = np.eye(STATE_DIM)
-        self._rhs = {m: np.empty((m, STATE_DIM + 1)) for m in (3, 7, 10)}
+        # Per row block (camera, odometry, both): the rows Hs of H and Hsᵀ (views), the rows of R's
+        # diagonal, the row-selected R block, and the transposed right-hand side [P Hsᵀ; eᵀ] (12, m)
+        # of the solve (C order, so its transpose is the Fortran-ordered (m, 12) matrix LAPACK wants).
+        self._blocks = {}
+        for kind, rows in (("camera", ROWS_CAMERA), ("odom", ROWS_ODOM), ("both", ROWS_ALL)):
+            Hs = self._H[rows]
+            rhs_t = np.zeros((STATE_DIM + 1, rows.stop - rows.start))
+            self._blocks[kind] = (Hs, Hs.T, self._r_diag[rows], np.diag(self._r_diag[rows]), rhs_t)
         self._Qd_dt = -1.0
         self._Qd = np.zeros((STATE_DIM, STATE_DIM))
         self._c_anchor = c.c_anchor_m
@@ -298,12 +353,13 @@ class AnchorEkf:
     @property
     def yaw_world(self) -> float:
         """Estimated anchor yaw in the world frame [rad] (see :func:`yaw_world`)."""
-        return yaw_world(self._x)
+        x = self._x
+        return (-float(x[ITHETA]) - float(x[IPHI]) + math.pi) % _TWO_PI - math.pi  # wrap_angle
 
     def set_state(self, x: ArrayLike, P: ArrayLike) -> None:
         """Overwrite state (11,) and covariance (11, 11) and mark the filter initialised (tests, restarts)."""
-        self._x = _check_state(x).copy()
-        self._P = check_covariance("P", P, STATE_DIM).copy()
+        self._x[:] = _check_state(x)
+        self._P[:] = check_covariance("P", P, STATE_DIM)
         for i in (ITHETA, IPHI):
             if not -math.pi <= self._x[i] < math.pi:
                 self._x[i] = wrap_angle(float(self._x[i]))
@@ -372,15 +428,18 @@ class AnchorEkf:
         dt = check_positive("dt", dt, allow_zero=True)
         if not self._initialized or dt == 0.0:
             return
-        x, P = self._x, self._P
-        x[IP] += dt * x[IV]
+        x_p = self._x_p
+        x_p += np.multiply(self._x_v, dt, out=self._tmp3)  # p += dt v
         # F P Fᵀ with F = I + dt·E (E copies v into p): rows then columns, in place.
-        P[0:3, :] += dt * P[3:6, :]
-        P[:, 0:3] += dt * P[:, 3:6]
+        P_rows_p = self._P_rows_p
+        P_rows_p += np.multiply(self._P_rows_v, dt, out=self._tmp_rows)
+        P_cols_p = self._P_cols_p
+        P_cols_p += np.multiply(self._P_cols_v, dt, out=self._tmp_cols)
         if dt != self._Qd_dt:
             G, Q = self.process_noise(dt)
             self._Qd = G @ Q @ G.T
             self._Qd_dt = dt
+        P = self._P
         P += self._Qd
 
     # -- update ------------------------------------------------------------------------------------
@@ -407,7 +466,8 @@ class AnchorEkf:
         P[IU, IPHI] = -s_phi2 * j
         P[IPHI, IU] = -s_phi2 * j
         P[IPHI, IPHI] = s_phi2
-        self._x, self._P = x, P
+        self._x[:] = x
+        self._P[:] = P
         self._initialized = True
 
     def update(self, camera_p_world: ArrayLike | None = None, odom: OdometryLike | None = None,
@@ -417,19 +477,25 @@ class AnchorEkf:
         The camera detection is dropped when it fails the gate (``gate=False`` skips the check).
         Returns what was done: "init", "camera", "odom", "both" or "none".
         """
-        cam = None if camera_p_world is None else _check_finite_vec3("camera_p_world", camera_p_world)
+        cam = None if camera_p_world is None else _vec3("camera_p_world", camera_p_world)
         od = None if odom is None else self._check_odom(odom)
+        xl = self._x.tolist()
         if cam is not None and gate:
-            if self._gate_distance(cam) <= self._c_anchor:
+            if self._initialized:
+                d0, d1, d2 = cam[0] - xl[0], cam[1] - xl[1], cam[2] - xl[2]
+                dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            else:
+                dist = self.init_axis_distance(np.array(cam))
+            if dist <= self._c_anchor:
                 self.n_camera_accepted += 1
             else:
                 self.n_camera_rejected += 1
                 cam = None
         if not self._initialized:
             if cam is not None:
-                self._pending_camera = cam
+                self._pending_camera = np.array(cam)
             if od is not None:
-                self._pending_odom = od
+                self._pending_odom = np.array(od)
             if self._pending_camera is not None and self._pending_odom is not None:
                 self._initialise(self._pending_camera, self._pending_odom)
                 self._pending_camera = self._pending_odom = None
@@ -440,23 +506,17 @@ class AnchorEkf:
         if cam is None and od is None:
             self.last_update = "none"
             return "none"
-        z = self._z
-        if cam is not None:
-            z[0:3] = cam
-        if od is not None:
-            z[3:10] = od
-        rows = ROWS_ALL if (cam is not None and od is not None) else (ROWS_CAMERA if cam is not None else ROWS_ODOM)
-        self._correct(rows, od is not None)
-        kind: UpdateKind = "both" if rows is ROWS_ALL else ("camera" if rows is ROWS_CAMERA else "odom")
+        kind: UpdateKind = "both" if (cam is not None and od is not None) else ("camera" if cam is not None else "odom")
+        self._correct(kind, xl, cam, od)
         self.last_update = kind
         return kind
 
     @staticmethod
-    def _check_odom(odom: OdometryLike) -> NDArray[np.float64]:
-        out = np.empty(7)
+    def _check_odom(odom: OdometryLike) -> tuple[float, float, float, float, float, float, float]:
+        """``(p_odom (3), v_odom (3), yaw_odom)`` as floats, validated."""
         try:
-            out[0:3] = _check_finite_vec3("odom.p_odom", odom.p_odom)
-            out[3:6] = _check_finite_vec3("odom.v_odom", odom.v_odom)
+            p0, p1, p2 = _vec3("odom.p_odom", odom.p_odom)
+            v0, v1, v2 = _vec3("odom.v_odom", odom.v_odom)
             yaw = odom.yaw_odom
         except AttributeError:
             raise ValueError(f"odom must carry p_odom, v_odom and yaw_odom, got {odom!r}") from None
@@ -466,48 +526,54 @@ class AnchorEkf:
             raise ValueError(f"odom.yaw_odom must be a number, got {yaw!r}") from None
         if not math.isfinite(yaw_f):
             raise ValueError(f"odom.yaw_odom must be finite, got {yaw!r}")
-        out[6] = yaw_f
-        return out
+        return p0, p1, p2, v0, v1, v2, yaw_f
 
-    def _correct(self, rows: slice, has_odom: bool) -> None:
-        x, P, H = self._x, self._P, self._H
-        T = yaw_matrix(float(x[IPHI]))
-        H[3:6, 0:3] = T
-        H[6:9, 3:6] = T
-        # h(x) is linear in every state but φ, and H's first 10 columns are exactly those
-        # coefficients, so h(x) = H[:, :10] x[:10] (same as :func:`h`).
-        hx = H[:, :IPHI] @ x[:IPHI]
-        # φ column: ∂(T(φ) a)/∂φ = dT a = ẑ × (T a) (same as yaw_matrix_derivative(φ) @ a).
-        tp0, tp1 = hx[3] - x[7], hx[4] - x[8]
-        H[3, IPHI] = -tp1
-        H[4, IPHI] = tp0
-        H[6, IPHI] = -hx[7]
-        H[7, IPHI] = hx[6]
-        e = self._z[rows] - hx[rows]
-        if has_odom:
-            y = e[-1]
-            e[-1] = (y + math.pi) % (2.0 * math.pi) - math.pi
-        Hs = H[rows]
-        r = self._r_diag[rows]
-        PHt = P @ Hs.T  # (11, m)
-        S = Hs @ PHt
-        S.flat[:: e.shape[0] + 1] += r
-        m = e.shape[0]
-        rhs = self._rhs[m]
-        rhs[:, :STATE_DIM] = PHt.T
-        rhs[:, STATE_DIM] = e
-        sol = np.linalg.solve(S, rhs)  # [Kᵀ | S⁻¹ e]
-        Kt = sol[:, :STATE_DIM]
-        s_inv_e = sol[:, STATE_DIM]
-        x += PHt @ s_inv_e
-        A = self._I - Kt.T @ Hs
-        P_new = A @ P @ A.T + (Kt.T * r) @ Kt
-        self._P = 0.5 * (P_new + P_new.T)
+    def _correct(self, kind: UpdateKind, xl: list[float], cam: tuple[float, float, float] | None,
+                 od: tuple[float, float, float, float, float, float, float] | None) -> None:
+        """EKF correction with the camera rows (``cam``), the odometry rows (``od``) or both.
+
+        The innovation ``e = z − h(x)`` and the state-dependent entries of ``H`` are formed on Python
+        floats (same expressions as :func:`h` and :func:`jacobian_h`); the matrix part is the module
+        docstring's update verbatim: ``K = P Hᵀ S⁻¹`` from one solve of ``S [Kᵀ | S⁻¹e] = [(P Hᵀ)ᵀ | e]``
+        and the Joseph form.
+        """
+        x, P = self._x, self._P
+        p0, p1, p2, v0, v1, v2, th, u0, u1, u2, phi = xl  # x as floats
+        if od is None:
+            e_list = [cam[0] - p0, cam[1] - p1, cam[2] - p2]
+        else:
+            c, s = math.cos(phi), math.sin(phi)
+            tp0, tp1 = c * p0 - s * p1, s * p0 + c * p1  # T(φ) p
+            tv0, tv1 = c * v0 - s * v1, s * v0 + c * v1  # T(φ) ṗ
+            # T(φ) blocks and the φ column ∂(T(φ) a)/∂φ = dT a = (−(T a)_y, (T a)_x, 0).
+            self._H_flat[_H_VAR_FLAT] = (c, -s, s, c, c, -s, s, c, -tp1, tp0, -tv1, tv0)
+            ey = od[6] + th  # z₉ − h₉ = θ_odom − (−anchorθodom), wrapped to [−π, π)
+            e_odom = [od[0] - (tp0 + u0), od[1] - (tp1 + u1), od[2] - (p2 + u2),
+                      od[3] - tv0, od[4] - tv1, od[5] - v2, (ey + math.pi) % _TWO_PI - math.pi]
+            e_list = e_odom if cam is None else [cam[0] - p0, cam[1] - p1, cam[2] - p2, *e_odom]
+        Hs, Hs_t, r, R, rhs_t = self._blocks[kind]
+        PHt = rhs_t[:STATE_DIM]  # (11, m) view
+        np.dot(P, Hs_t, out=PHt)  # P Hᵀ
+        rhs_t[STATE_DIM] = e_list
+        e = rhs_t[STATE_DIM].copy()
+        S = np.dot(Hs, PHt)
+        S += R  # S = H P Hᵀ + R
+        sol = _solve_spd(S, rhs_t.T)  # [Kᵀ | S⁻¹ e]  (m, 12)
+        K = sol[:, :STATE_DIM].T  # (11, m)
+        # [P Hᵀ; eᵀ] S⁻¹ e = [K e; eᵀ S⁻¹ e]: the state step and the NIS in one product.
+        dx_nis = np.dot(rhs_t, sol[:, STATE_DIM])
+        x += dx_nis[:STATE_DIM]
+        KH = np.dot(K, Hs)
+        A = np.subtract(self._I, KH, out=KH)  # I − K H
+        P_new = np.dot(np.dot(A, P), A.T)
+        P_new += np.dot(K * r, K.T)  # Joseph form: (I − K H) P (I − K H)ᵀ + K R Kᵀ
+        np.add(P_new, P_new.T, out=P)  # symmetrise in place: P = 0.5 (P_new + P_newᵀ)
+        P *= 0.5
         for i in (ITHETA, IPHI):  # wrap only when outside [-π, π), so in-range values stay bit-exact
             if not -math.pi <= x[i] < math.pi:
                 x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-        self.last_nis = float(e @ s_inv_e)
-        self.last_innovation = e.copy()
+        self.last_nis = float(dx_nis[STATE_DIM])
+        self.last_innovation = e
 
     def tick(self, dt: float, camera_p_world: ArrayLike | None = None,
              odom: OdometryLike | None = None) -> UpdateKind:

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from flyanchor.frames import wrap_angle, yaw_matrix
+from flyanchor.frames import yaw_matrix
 from flyanchor.validate import check_positive, check_vector
 
 #: Largest Tello rc magnitude.
@@ -139,25 +139,63 @@ def world_to_body_velocity(v_world_mps: ArrayLike, yaw_world_rad: float) -> NDAr
     return yaw_matrix(float(yaw_world_rad)).T @ check_vector("v_world_mps", v_world_mps, 3)
 
 
+_F64 = np.dtype(np.float64)
+_TWO_PI = 2.0 * math.pi
+
+
+def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+    """``check_vector(name, value, 3)`` as three Python floats, with a fast path for float64 (3,) arrays
+    (same errors: anything else, or a non-finite entry, goes through :func:`check_vector`)."""
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
+        a, b, c = value.tolist()
+        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+            return a, b, c
+    a, b, c = check_vector(name, value, 3).tolist()
+    return a, b, c
+
+
 class AnchorPid:
-    """World-frame PID for one drone; see the module docstring. Not thread-shared: one per drone."""
+    """World-frame PID for one drone; see the module docstring. Not thread-shared: one per drone.
+
+    The hot path works on Python floats: the gains and limits are copied out of :attr:`config` when
+    it is set (assigning a new config refreshes them), and the integral is kept as three floats.
+    Every value is computed with the same per-axis operations as the vector formulation in the
+    module docstring (the norm and the yaw rotation may round differently from numpy's BLAS kernels
+    in the last bit).
+    """
 
     def __init__(self, config: PidConfig | None = None) -> None:
         self.config = config if config is not None else PidConfig()
-        c = self.config
-        self._kp = np.array(c.kp_xyz)
-        self._ki = np.array(c.ki_xyz)
-        self._kd = np.array(c.kd_xyz)
-        self._integral_mps = np.zeros(3)
+        self._i0 = self._i1 = self._i2 = 0.0
+
+    @property
+    def config(self) -> PidConfig:
+        """Gains and limits (frozen); assigning a new one keeps the integral."""
+        return self._config
+
+    @config.setter
+    def config(self, config: PidConfig) -> None:
+        self._config = config
+        self._kp = tuple(float(g) for g in config.kp_xyz)
+        self._ki = tuple(float(g) for g in config.ki_xyz)
+        self._kd = tuple(float(g) for g in config.kd_xyz)
+        self._ilim = float(config.integral_limit_mps)
+        self._aw = config.anti_windup
+        self._kaw = float(config.kaw_per_s)
+        self._vmax = float(config.max_speed_mps)
+        self._v_rc = float(config.v_at_rc100_mps)
+        self._kp_yaw = float(config.kp_yaw_per_s)
+        self._rate_max = float(config.max_yaw_rate_rad_s)
+        self._rate_rc = float(config.yaw_rate_at_rc100_rad_s)
 
     @property
     def integral_mps(self) -> NDArray[np.float64]:
         """Current integral contribution (3,) [m/s; world] (a copy)."""
-        return self._integral_mps.copy()
+        return np.array([self._i0, self._i1, self._i2])
 
     def reset(self) -> None:
         """Clear the integral (e.g. on a new flight or after a long pause)."""
-        self._integral_mps[:] = 0.0
+        self._i0 = self._i1 = self._i2 = 0.0
 
     def step(
         self,
@@ -174,29 +212,52 @@ class AnchorPid:
         [m; world]: waypoint; yaw_world_rad [rad]: fused yaw; dt_s [s]: time since the last step;
         yaw_world_ref_rad [rad]: yaw to hold, or None for no yaw command.
         """
-        p = check_vector("p_world", p_world, 3)
-        v = check_vector("v_world", v_world, 3)
-        ref = check_vector("p_world_ref", p_world_ref, 3)
+        p0, p1, p2 = _vec3("p_world", p_world)
+        v0, v1, v2 = _vec3("v_world", v_world)
+        r0, r1, r2 = _vec3("p_world_ref", p_world_ref)
         yaw = float(yaw_world_rad)
         if not math.isfinite(yaw):
             raise ValueError(f"yaw_world_rad must be finite, got {yaw_world_rad!r}")
         dt = check_positive("dt_s", dt_s)
-        c = self.config
+        kp0, kp1, kp2 = self._kp
+        ki0, ki1, ki2 = self._ki
+        kd0, kd1, kd2 = self._kd
 
-        e = ref - p
-        u = self._kp * e + self._integral_mps - self._kd * v
-        speed = float(np.linalg.norm(u))
-        saturated = speed > c.max_speed_mps
-        u_sat = u * (c.max_speed_mps / speed) if saturated else u
-
-        if c.anti_windup == "back_calculation":
-            self._integral_mps += dt * (self._ki * e + c.kaw_per_s * (u_sat - u))
-        elif c.anti_windup == "conditional" and saturated:
-            grow = e * u > 0.0  # integrating these axes would push deeper into saturation
-            self._integral_mps += np.where(grow, 0.0, dt * self._ki * e)
+        # e = ref - p;  u = Kp e + I - Kd v  (per axis)
+        e0, e1, e2 = r0 - p0, r1 - p1, r2 - p2
+        u0 = kp0 * e0 + self._i0 - kd0 * v0
+        u1 = kp1 * e1 + self._i1 - kd1 * v1
+        u2 = kp2 * e2 + self._i2 - kd2 * v2
+        speed = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        vmax = self._vmax
+        saturated = speed > vmax
+        if saturated:
+            scale = vmax / speed
+            s0, s1, s2 = u0 * scale, u1 * scale, u2 * scale
         else:
-            self._integral_mps += dt * self._ki * e
-        np.clip(self._integral_mps, -c.integral_limit_mps, c.integral_limit_mps, out=self._integral_mps)
+            s0, s1, s2 = u0, u1, u2
+
+        i0, i1, i2 = self._i0, self._i1, self._i2
+        aw = self._aw
+        if aw == "back_calculation":
+            kaw = self._kaw
+            i0 += dt * (ki0 * e0 + kaw * (s0 - u0))
+            i1 += dt * (ki1 * e1 + kaw * (s1 - u1))
+            i2 += dt * (ki2 * e2 + kaw * (s2 - u2))
+        elif aw == "conditional" and saturated:
+            # Axes where e·u > 0 would be pushed deeper into saturation: they do not integrate.
+            i0 += 0.0 if e0 * u0 > 0.0 else dt * ki0 * e0
+            i1 += 0.0 if e1 * u1 > 0.0 else dt * ki1 * e1
+            i2 += 0.0 if e2 * u2 > 0.0 else dt * ki2 * e2
+        else:
+            i0 += dt * ki0 * e0
+            i1 += dt * ki1 * e1
+            i2 += dt * ki2 * e2
+        lim = self._ilim
+        nlim = -lim
+        self._i0 = min(max(i0, nlim), lim)
+        self._i1 = min(max(i1, nlim), lim)
+        self._i2 = min(max(i2, nlim), lim)
 
         if yaw_world_ref_rad is None:
             rate = 0.0
@@ -204,12 +265,32 @@ class AnchorPid:
             yaw_ref = float(yaw_world_ref_rad)
             if not math.isfinite(yaw_ref):
                 raise ValueError(f"yaw_world_ref_rad must be finite, got {yaw_world_ref_rad!r}")
-            rate = c.kp_yaw_per_s * float(wrap_angle(yaw_ref - yaw))
-            rate = max(-c.max_yaw_rate_rad_s, min(c.max_yaw_rate_rad_s, rate))
+            rate = self._kp_yaw * ((yaw_ref - yaw + math.pi) % _TWO_PI - math.pi)  # wrap_angle
+            rate = max(-self._rate_max, min(self._rate_max, rate))
 
-        v_body = yaw_matrix(yaw).T @ u_sat
-        rc = velocity_body_to_rc(v_body, rate, c.v_at_rc100_mps, c.yaw_rate_at_rc100_rad_s)
-        return AnchorCommand(v_world_mps=u_sat, v_body_mps=v_body, yaw_rate_rad_s=rate, rc=rc, saturated=saturated)
+        # v_body = yaw_matrix(yaw)ᵀ u_sat
+        c, s = math.cos(yaw), math.sin(yaw)
+        b0 = c * s0 + s * s1
+        b1 = c * s1 - s * s0
+        # Tello rc as velocity_body_to_rc: round(value / full_scale · 100), clamped to ±100.
+        vs = self._v_rc
+        a = round(-b1 / vs * RC_MAX)
+        b = round(b0 / vs * RC_MAX)
+        cz = round(s2 / vs * RC_MAX)
+        d = round(-rate / self._rate_rc * RC_MAX)
+        rc = (
+            a if -RC_MAX <= a <= RC_MAX else (RC_MAX if a > 0 else -RC_MAX),
+            b if -RC_MAX <= b <= RC_MAX else (RC_MAX if b > 0 else -RC_MAX),
+            cz if -RC_MAX <= cz <= RC_MAX else (RC_MAX if cz > 0 else -RC_MAX),
+            d if -RC_MAX <= d <= RC_MAX else (RC_MAX if d > 0 else -RC_MAX),
+        )
+        return AnchorCommand(
+            v_world_mps=np.array((s0, s1, s2)),
+            v_body_mps=np.array((b0, b1, s2)),
+            yaw_rate_rad_s=rate,
+            rc=rc,
+            saturated=saturated,
+        )
 
 
 __all__ = [
