@@ -73,6 +73,49 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     return 0 if report["success"] else 1
 
 
+def cmd_demo_eval(args: argparse.Namespace, console: Console) -> int:
+    import numpy as np
+
+    from flyanchor.config import load_stack_config
+    from flyanchor.config_loader import load_model
+    from flyanchor.demo.mission import DemoConfig, DemoMission
+
+    stack = load_stack_config(args.config)
+    demo = load_model(args.demo_config, DemoConfig) if args.demo_config else DemoConfig()
+    runs = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        report = DemoMission(stack, demo, seed).run()
+        runs.append(report)
+        console.print(f"seed {seed}: {'ok' if report['success'] else 'FAILED ' + str(report['failure'])} "
+                      f"({report['wall_time_s']:.1f} s)")
+
+    def stats(values: list[float]) -> dict[str, float]:
+        v = np.asarray(values, dtype=float)
+        return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "max": float(v.max())} if v.size else {}
+
+    summary = {
+        "kind": runs[0]["kind"] if runs else None,
+        "seeds": args.seeds,
+        "success_rate": float(np.mean([r["success"] for r in runs])),
+        "wires_tied": int(sum(w["tied"] for r in runs for w in r["wires"])),
+        "wires_total": int(sum(len(r["wires"]) for r in runs)),
+        "target_position_error_m": stats([t["position_error_m"] for r in runs for t in r["targets"]]),
+        "target_axis_error_deg": stats([t["axis_error_deg"] for r in runs for t in r["targets"]]),
+        "target_radius_error_m": stats([t["radius_error_m"] for r in runs for t in r["targets"]]),
+        "anchor_position_rmse_m": stats([a["position_rmse_m"] for r in runs for a in r["anchors"] if np.isfinite(a["position_rmse_m"])]),
+        "max_tension_n": max((r["drive"].get("max_tension_n", 0.0) for r in runs), default=0.0),
+        "failures": [{"seed": r["seed"], **r["failure"]} for r in runs if r["failure"]],
+        "runs": runs,
+    }
+    _write_json(Path(args.out), summary)
+    console.print(f"success {summary['success_rate']:.0%} over {args.seeds} seeds; wires tied "
+                  f"{summary['wires_tied']}/{summary['wires_total']}; target position error median "
+                  f"{summary['target_position_error_m'].get('median', float('nan')) * 100:.2f} cm, axis "
+                  f"{summary['target_axis_error_deg'].get('median', float('nan')):.2f}°; anchor RMSE median "
+                  f"{summary['anchor_position_rmse_m'].get('median', float('nan')) * 100:.2f} cm → {args.out}")
+    return 0 if summary["success_rate"] == 1.0 else 1
+
+
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.bench import run_benchmarks
 
@@ -116,6 +159,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--config", default=None, help="stack config YAML (default: the shipped stack.yaml)")
     d.add_argument("--demo-config", default=None, help="demo world/timing YAML (DemoConfig)")
     d.set_defaults(func=cmd_demo)
+    e = sub.add_parser("demo-eval", help="run the demonstration over several seeds → JSON statistics")
+    e.add_argument("--seeds", type=int, default=20)
+    e.add_argument("--first-seed", type=int, default=0)
+    e.add_argument("--out", default="out/demo_eval.json")
+    e.add_argument("--config", default=None)
+    e.add_argument("--demo-config", default=None)
+    e.set_defaults(func=cmd_demo_eval)
     b = sub.add_parser("bench", help="benchmarks → JSON")
     b.add_argument("--out", default="out/bench.json")
     b.add_argument("--repeats", type=int, default=30)

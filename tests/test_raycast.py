@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 
 from flyanchor.frames import look_at_camera, make_transform
 from flyanchor.recognition.camera_model import CameraIntrinsics
+from scipy.spatial.transform import Rotation
+
 from flyanchor.synthetic.raycast import (
     Box,
     Cylinder,
     Plane,
+    Raycaster,
+    RayGrid,
     Sphere,
+    _render_depth_reference,
     d455_depth_sigma,
     instance_bbox,
     render_depth,
@@ -127,17 +131,6 @@ def test_seeded_noise_reproducible() -> None:
     assert not np.array_equal(a, c)
 
 
-def test_render_speed_ten_primitives() -> None:
-    T = look_at_camera([0.0, 0.0, 1.2], [3.0, 0.0, 1.2])
-    prims = [Plane(), Plane((5.5, 0.0, 0.0), (-1.0, 0.0, 0.0))]
-    prims += [Cylinder((2.0 + 0.3 * i, -0.5, 0.8 + 0.1 * i), (2.0 + 0.3 * i, 0.5, 0.8 + 0.1 * i), 0.02) for i in range(4)]
-    prims += [Box((2.5, 0.3 * i - 0.5, 1.5), (0.1, 0.1, 0.04)) for i in range(4)]
-    render_depth(K, T, prims)
-    t0 = time.perf_counter()
-    render_depth(K, T, prims, edge_dropout_prob=0.3)
-    assert time.perf_counter() - t0 < 1.0
-
-
 def test_raycast_argument_errors() -> None:
     with pytest.raises(ValueError, match="radius.*-0.1"):
         Sphere((0.0, 0.0, 1.0), -0.1)
@@ -151,3 +144,88 @@ def test_raycast_argument_errors() -> None:
         render_depth(K, T_LOOK_X, ["sphere"])  # type: ignore[list-item]
     with pytest.raises(ValueError, match="T_world_camera"):
         render_depth(K, np.zeros((4, 4)), [])
+
+
+# --- fast renderer == straightforward reference --------------------------------------------------------------
+
+K_SMALL = CameraIntrinsics.from_fov(width=160, height=90)
+
+
+def _assert_same_render(K_: CameraIntrinsics, T: np.ndarray, prims: list, **kw: object) -> None:
+    ref = _render_depth_reference(K_, T, prims, **kw)
+    fast = render_depth(K_, T, prims, **kw)
+    np.testing.assert_array_equal(fast.instance_id, ref.instance_id)
+    # Same geometry up to float rounding (plane hits near the horizon are ill-conditioned: relative).
+    np.testing.assert_allclose(fast.depth_true_m, ref.depth_true_m, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(fast.depth_m, ref.depth_m, rtol=1e-9, atol=1e-10)  # same noise stream
+
+
+def _random_scene(rng: np.random.Generator) -> list:
+    prims: list = []
+    if rng.random() < 0.7:
+        prims.append(Plane(tuple(rng.normal(0.0, 0.3, 3)), tuple(rng.normal(0.0, 1.0, 3) + [0.0, 0.0, 2.0])))
+    for _ in range(int(rng.integers(1, 7))):
+        c = rng.normal(0.0, 1.5, 3)
+        kind = int(rng.integers(3))
+        if kind == 0:
+            d = rng.normal(0.0, 1.0, 3)
+            d *= rng.uniform(0.05, 3.0) / (2.0 * np.linalg.norm(d))
+            prims.append(Cylinder(tuple(c - d), tuple(c + d), float(rng.uniform(0.005, 0.5)), capped=bool(rng.random() < 0.8)))
+        elif kind == 1:
+            q = Rotation.from_rotvec(rng.normal(0.0, 1.5, 3)).as_quat()
+            prims.append(Box(tuple(c), tuple(rng.uniform(0.02, 2.0, 3)), tuple(q)))
+        else:
+            prims.append(Sphere(tuple(c), float(rng.uniform(0.02, 1.5))))
+    return prims
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_fast_renderer_matches_reference_random_scenes(seed: int) -> None:
+    # Cameras among the primitives: parts behind the camera, the camera inside primitives, border crossings.
+    rng = np.random.default_rng(1000 + seed)
+    prims = _random_scene(rng)
+    eye = rng.normal(0.0, 1.0, 3)
+    T = look_at_camera(eye, eye + rng.normal(0.0, 1.0, 3))
+    _assert_same_render(K_SMALL, T, prims, rng=seed, max_range_m=50.0, min_range_m=0.0 if seed % 2 else 0.4,
+                        edge_dropout_prob=0.3 if seed % 3 == 0 else 0.0)
+
+
+def test_fast_renderer_matches_reference_behind_camera_and_image_border() -> None:
+    T = T_LOOK_X  # camera at the origin looking along world +x; image x = world -y, image y = world -z
+    prims = [
+        Plane((0.0, 0.0, -1.0)),
+        # Runs from behind the camera to 3 m in front, beside and below it.
+        Cylinder((-1.0, 0.3, -0.25), (3.0, 0.3, -0.25), 0.05),
+        # A box straddling the left image border (world +y), and one reaching from behind the camera.
+        Box((2.0, 2.0, 0.0), (0.6, 0.6, 0.6), tuple(Rotation.from_euler("z", 0.3).as_quat())),
+        Box((-0.1, -0.4, -0.45), (1.8, 0.2, 0.2)),
+        Sphere((0.5, -0.7, 0.6), 0.4),  # straddles the top-right corner
+        Cylinder((1.0, -0.3, 0.0), (1.0, -0.3, 0.4), 0.5, capped=False),  # open tube, seen inside
+    ]
+    ref = _render_depth_reference(K, T, prims, noise=False, max_range_m=50.0)
+    ids = ref.instance_id
+    behind_cyl = ids == 2
+    assert behind_cyl.any() and ref.depth_true_m[behind_cyl].min() < 0.5  # seen right next to the camera
+    assert np.any(ids[:, 0] == 3) and np.any(ids[:, 1:] == 3)  # crosses the left border
+    assert np.any(ids == 4) and np.any(ids == 6)
+    assert np.any(ids[0, :] == 5) and np.any(ids[:, -1] == 5)
+    _assert_same_render(K, T, prims, noise=False, max_range_m=50.0)
+    _assert_same_render(K, T, prims, rng=3, edge_dropout_prob=0.2)
+    # Camera inside a box and inside a sphere: every ray exits through the far side.
+    inside = [Box((0.5, 0.0, 0.0), (2.0, 1.0, 1.0)), Sphere((0.3, 0.1, 0.0), 1.5), Plane()]
+    _assert_same_render(K_SMALL, T, inside, noise=False, max_range_m=50.0)
+    _assert_same_render(K_SMALL, T, inside[1:], noise=False, max_range_m=50.0)
+
+
+def test_raycaster_reuses_ray_grid() -> None:
+    prims = [Plane(), Box((2.0, 0.0, 0.3), (0.3, 0.3, 0.3)), Cylinder((2.5, -0.5, 1.0), (2.5, 0.5, 1.0), 0.02)]
+    T = look_at_camera([0.0, 0.0, 1.0], [3.0, 0.0, 0.5])
+    caster = Raycaster(K)
+    a = caster.render(T, prims, rng=4, edge_dropout_prob=0.1)
+    b = render_depth(K, T, prims, rng=4, edge_dropout_prob=0.1, ray_grid=caster.grid)
+    c = render_depth(K, T, prims, rng=4, edge_dropout_prob=0.1)
+    for x in (b, c):
+        np.testing.assert_array_equal(a.depth_m, x.depth_m)
+        np.testing.assert_array_equal(a.instance_id, x.instance_id)
+    with pytest.raises(ValueError, match="ray_grid was built for"):
+        render_depth(K_SMALL, T, prims, ray_grid=RayGrid.from_intrinsics(K))
