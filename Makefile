@@ -8,18 +8,24 @@ SEED   ?= 0
 
 .PHONY: run test bench clean
 
+# Debian libraries: EGL + Mesa for MuJoCo's headless rendering. Installed only when missing and root.
+SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgbm1
+
 $(STAMP): pyproject.toml
+	@if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1; then \
+		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_LIBS); \
+		else echo "please install the Debian packages: $(SYSTEM_LIBS)"; exit 1; fi; fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
 ## Run the main job (until the simulated mission lands: the core-library demonstration).
 run: $(STAMP)
-	$(BIN)/flyanchor demo --seed $(SEED) --out $(OUT)
+	MUJOCO_GL=egl $(BIN)/flyanchor demo --seed $(SEED) --out $(OUT)
 
 ## Run the test suite.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	MUJOCO_GL=egl $(BIN)/python -m pytest
 
 ## Benchmarks (installs the optional Open3D comparison; needs Debian's libusb-1.0-0).
 bench: $(STAMP)

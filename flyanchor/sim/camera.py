@@ -1,0 +1,271 @@
+"""Simulated RealSense D455: aligned RGB + z-depth rendered by MuJoCo, with D455-like stereo noise.
+
+Rendering is headless through EGL: this module sets ``MUJOCO_GL=egl`` unless the caller chose a
+backend (software Mesa on a CPU machine; the Debian packages ``libegl1`` and ``libgl1-mesa-dri``
+must be installed — OSMesa is not used). Shadows, reflections and multisampling are off for speed.
+
+Frames and units: images are (H, W) row-major, pixel (v, u) = (row, column), OpenCV pixel-centre
+convention (see :mod:`flyanchor.recognition.camera_model`). ``depth_m`` is z-depth along the optical
+axis [m], float32, 0 = invalid. MuJoCo's depth render is already z-depth (distance to the image
+plane, not ray length) — verified by the tests against a plane at a known distance.
+``T_world_camera`` is the optical frame (x right, y down, z forward) in the world.
+
+Intrinsics: read back from the compiled model's camera (``focalpixel``/``sensorsize`` when set,
+else ``fovy`` with square pixels, where MuJoCo derives the horizontal FOV from the aspect ratio:
+848×480 at fovy 58° would give ≈ 88.5°), expressed with ``CameraIntrinsics.from_fov``. The builder
+sets ``focalpixel`` so that the render matches ``from_fov(848, 480, 87, 58)`` exactly
+(fx ≈ 446.9 px, fy ≈ 433.0 px).
+
+Noise (the D455 datasheet model reused from :func:`flyanchor.synthetic.raycast.d455_depth_sigma`):
+``σ_z = z² · σ_sub / (fx · B)``; pixels whose noisy depth lies outside [min_range_m, max_range_m],
+that see nothing, or that lie on a depth edge (dropped with ``edge_dropout_prob``) are 0.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
+from flyanchor.sim.mjcf import CAMERA_GEOM_GROUPS, D455_CAMERA_NAME, SceneIndex, T_world_camera_optical  # noqa: E402
+from flyanchor.sim.scenario import DepthNoiseSpec  # noqa: E402
+from flyanchor.synthetic.raycast import d455_depth_sigma  # noqa: E402
+from flyanchor.validate import check_int_at_least, check_positive  # noqa: E402
+
+
+@dataclass(frozen=True)
+class RgbdFrame:
+    """One aligned D455 frame.
+
+    ``rgb`` (H, W, 3) uint8; ``depth_m`` (H, W) float32 z-depth [m], 0 = invalid; ``timestamp_s``
+    simulation time [s]; ``T_world_camera`` (4, 4) optical camera frame → world; ``intrinsics`` of
+    both images (they are aligned: same pixel grid)."""
+
+    rgb: NDArray[np.uint8]
+    depth_m: NDArray[np.float32]
+    timestamp_s: float
+    T_world_camera: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+
+
+def model_camera_intrinsics(model: mujoco.MjModel, camera_id: int, width: int, height: int) -> CameraIntrinsics:
+    """Intrinsics [px] of what MuJoCo renders for camera ``camera_id`` into a ``width`` × ``height`` image."""
+    w = check_int_at_least("width", width, 1)
+    h = check_int_at_least("height", height, 1)
+    sensor = np.asarray(model.cam_sensorsize[camera_id], dtype=np.float64)
+    if sensor[0] > 0 and sensor[1] > 0:
+        f_x, f_y, p_x, p_y = (float(v) for v in model.cam_intrinsic[camera_id])
+        if abs(p_x) > 1e-12 or abs(p_y) > 1e-12:
+            raise ValueError(f"camera {camera_id} has an off-centre principal point {(p_x, p_y)}; only centred cameras are supported")
+        fx, fy = f_x / sensor[0] * w, f_y / sensor[1] * h
+    else:
+        fy = 0.5 * h / math.tan(math.radians(float(model.cam_fovy[camera_id])) / 2.0)
+        fx = fy  # MuJoCo: square pixels, horizontal FOV from the aspect ratio
+    hfov = math.degrees(2.0 * math.atan(0.5 * w / fx))
+    vfov = math.degrees(2.0 * math.atan(0.5 * h / fy))
+    return CameraIntrinsics.from_fov(w, h, hfov, vfov)
+
+
+def depth_edge_mask(depth_true_m: NDArray[np.floating], hit: NDArray[np.bool_], jump_m: float) -> NDArray[np.bool_]:
+    """Pixels (H, W) next to a depth discontinuity: a 4-neighbour differs by more than ``jump_m`` [m],
+    or one of the pair sees nothing."""
+    z = np.where(hit, depth_true_m, np.float32(1e6))
+    dx = np.abs(z[:, 1:] - z[:, :-1]) > jump_m
+    dy = np.abs(z[1:, :] - z[:-1, :]) > jump_m
+    edge = np.zeros(z.shape, dtype=bool)
+    edge[:, 1:] |= dx
+    edge[:, :-1] |= dx
+    edge[1:, :] |= dy
+    edge[:-1, :] |= dy
+    return edge
+
+
+class D455Camera:
+    """Renders RGB-D frames from a MuJoCo camera (default ``d455``) at ``rate_hz``.
+
+    ``noise``: :class:`~flyanchor.sim.scenario.DepthNoiseSpec` (σ_sub, baseline, range, edge dropout);
+    ``seed``: seeds the depth-noise stream. ``geom_groups``: geom groups drawn (helpers excluded).
+    Call :meth:`close` (or use as a context manager) to free the GL context.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        camera_name: str = D455_CAMERA_NAME,
+        width: int = 848,
+        height: int = 480,
+        rate_hz: float = 30.0,
+        noise: DepthNoiseSpec | None = None,
+        seed: int | None = 0,
+        geom_groups: tuple[int, ...] = CAMERA_GEOM_GROUPS,
+    ) -> None:
+        self.model = model
+        self.camera_id = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera_name))
+        if self.camera_id < 0:
+            raise ValueError(f"camera_name {camera_name!r} is not a camera of the model")
+        self.camera_name = camera_name
+        self.width = check_int_at_least("width", width, 1)
+        self.height = check_int_at_least("height", height, 1)
+        if self.width > model.vis.global_.offwidth or self.height > model.vis.global_.offheight:
+            raise ValueError(
+                f"width x height {self.width}x{self.height} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}"
+            )
+        self.rate_hz = check_positive("rate_hz", rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.noise = noise if noise is not None else DepthNoiseSpec()
+        self.intrinsics = model_camera_intrinsics(model, self.camera_id, self.width, self.height)
+        self._rng = np.random.default_rng(seed)
+        self._renderer = mujoco.Renderer(model, self.height, self.width)
+        flags = self._renderer.scene.flags
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_FOG):
+            flags[flag] = 0
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[:] = [1 if g in geom_groups else 0 for g in range(len(self._option.geomgroup))]
+        self._option.sitegroup[:] = 0
+        self._next_s = 0.0
+        self._zfar_m = float(model.vis.map.zfar * model.stat.extent)
+
+    @classmethod
+    def from_scenario(cls, model: mujoco.MjModel, index: SceneIndex, seed: int | None = None) -> "D455Camera":
+        """The D455 of a built scene (``index``: :class:`~flyanchor.sim.mjcf.SceneIndex`) with the
+        scenario's size, rate and noise; ``seed`` defaults to the scenario's seed."""
+        cam = index.scenario.sensors.camera
+        s = seed if seed is not None else (index.scenario.seed or 0)
+        return cls(model, index.camera_name, cam.width_px, cam.height_px, cam.rate_hz, cam.depth, seed=s)
+
+    # -- rate ------------------------------------------------------------------------------------------
+
+    def due(self, t_s: float) -> bool:
+        """True when a frame is due at simulation time ``t_s`` [s] (frames on a ``1/rate_hz`` grid)."""
+        return t_s >= self._next_s - 1e-9
+
+    def maybe_render(self, data: mujoco.MjData) -> RgbdFrame | None:
+        """:meth:`render` if a frame is due at ``data.time``, else None."""
+        return self.render(data) if self.due(float(data.time)) else None
+
+    # -- rendering -------------------------------------------------------------------------------------
+
+    def _update(self, data: mujoco.MjData) -> None:
+        self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._option)
+
+    def _depth_raw(self) -> NDArray[np.float32]:
+        self._renderer.enable_depth_rendering()
+        try:
+            return self._renderer.render()
+        finally:
+            self._renderer.disable_depth_rendering()
+
+    def _true_depth(self, raw: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        hit = raw < 0.999 * self._zfar_m
+        return np.where(hit, raw, np.float32(0.0)).astype(np.float32, copy=False), hit
+
+    def render_rgb(self, data: mujoco.MjData) -> NDArray[np.uint8]:
+        """RGB image (H, W, 3) uint8 only."""
+        self._update(data)
+        return self._renderer.render()
+
+    def render_depth_true(self, data: mujoco.MjData) -> NDArray[np.float32]:
+        """Noise-free z-depth (H, W) [m] of everything the camera sees (0 = nothing), no range gate.
+        Simulator truth, for tests and labels only."""
+        self._update(data)
+        return self._true_depth(self._depth_raw())[0]
+
+    def add_depth_noise(self, depth_true_m: NDArray[np.float32], hit: NDArray[np.bool_] | None = None) -> NDArray[np.float32]:
+        """Apply the D455 model to a true z-depth image (H, W) [m] → measured depth (H, W) float32 [m], 0 = invalid."""
+        n = self.noise
+        z = np.asarray(depth_true_m, dtype=np.float32)
+        hit = z > 0 if hit is None else hit
+        if n.enabled:
+            # σ(z) = z² · σ(1 m): evaluate the shared model once, then scale in float32; noise is drawn
+            # only for pixels that see something (the sky costs nothing).
+            sigma_at_1m = np.float32(d455_depth_sigma(1.0, self.intrinsics.fx, subpixel_px=n.subpixel_px, baseline_m=n.baseline_m))
+            idx = np.flatnonzero(hit)
+            zv = z.ravel()[idx]
+            noisy = self._rng.standard_normal(idx.size, dtype=np.float32)
+            noisy *= zv * zv * sigma_at_1m
+            noisy += zv
+            out = np.zeros(z.shape, dtype=np.float32)
+            out.ravel()[idx] = noisy
+        else:
+            out = z.copy()
+        valid = hit & (out >= n.min_range_m) & (out <= n.max_range_m)
+        if n.enabled and n.edge_dropout_prob > 0.0:
+            edge = np.flatnonzero(depth_edge_mask(z, hit, n.edge_jump_m))
+            drop = edge[self._rng.random(edge.size) < n.edge_dropout_prob]
+            valid.ravel()[drop] = False
+        out[~valid] = 0.0
+        return out
+
+    def render(self, data: mujoco.MjData) -> RgbdFrame:
+        """Render one aligned RGB-D frame at ``data.time`` (kinematics in ``data`` must be current)."""
+        self._update(data)
+        rgb = self._renderer.render()
+        z, hit = self._true_depth(self._depth_raw())
+        depth = self.add_depth_noise(z, hit)
+        t = float(data.time)
+        self._next_s = (math.floor(t / self.period_s + 1e-9) + 1.0) * self.period_s
+        return RgbdFrame(rgb=rgb, depth_m=depth, timestamp_s=t,
+                         T_world_camera=T_world_camera_optical(self.model, data, self.camera_id), intrinsics=self.intrinsics)
+
+    def render_segmentation(self, data: mujoco.MjData, level: str = "geom") -> NDArray[np.int32]:
+        """LABELS / ORACLE ONLY — never an input of the stack. Per-pixel ids (H, W) int32, −1 = nothing:
+        ``level='geom'`` geom ids, ``'body'`` body ids (``model.geom_bodyid``)."""
+        if level not in ("geom", "body"):
+            raise ValueError(f"level must be 'geom' or 'body', got {level!r}")
+        self._update(data)
+        self._renderer.enable_segmentation_rendering()
+        try:
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
+        if level == "body":
+            ids = np.where(ids >= 0, self.model.geom_bodyid[np.maximum(ids, 0)], -1).astype(np.int32)
+        return ids
+
+    def close(self) -> None:
+        """Free the renderer's GL context."""
+        self._renderer.close()
+
+    def __enter__(self) -> "D455Camera":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def measure_render_ms(scenario: str = "four_frames", seed: int = 0, width: int = 848, height: int = 480, frames: int = 30) -> dict[str, float]:
+    """Median wall time [ms] per frame of RGB, depth, both (one RGB-D frame incl. noise) and
+    segmentation renders from the D455 of a built scene; for ``flyanchor bench`` (no asserts)."""
+    from flyanchor.sim.mjcf import build_model, make_data
+    from flyanchor.sim.scenario import load_scenario
+
+    model, index = build_model(load_scenario(scenario, seed))
+    data = make_data(model, index)
+    out: dict[str, float] = {}
+    with D455Camera(model, index.camera_name, width, height, seed=seed) as cam:
+        cam.render(data)  # warm up (context, textures)
+        jobs = {
+            "rgb_ms": lambda: cam.render_rgb(data),
+            "depth_ms": lambda: cam.render_depth_true(data),
+            "rgbd_ms": lambda: cam.render(data),
+            "segmentation_ms": lambda: cam.render_segmentation(data),
+        }
+        for key, job in jobs.items():
+            times = []
+            for _ in range(max(1, frames)):
+                t0 = time.perf_counter()
+                job()
+                times.append(1e3 * (time.perf_counter() - t0))
+            out[key] = statistics.median(times)
+    return out
