@@ -1,0 +1,853 @@
+r"""Physical wire from a winch exit to a flying anchor: an XPBD rope in numpy.
+
+Design decision (measured on this project's 2-core CPU box, numpy 2.4 / scipy 1.17 / MuJoCo 4.0.1)
+--------------------------------------------------------------------------------------------------
+MuJoCo 4 has no cable composite any more. A 1D ``flexcomp`` rod runs at ≈ 7–20 k steps/s for one
+41-point rope, but its rest length is fixed when the model is compiled, and a winch must pay out
+and wind the wire while the world runs. Rebuilding the model on every length change (or faking the
+change with a tendon) is not viable, so the wire is a position-based rope (XPBD) in numpy that
+exchanges forces with the two MuJoCo bodies at its ends:
+
+* node 0 is kinematically attached to the winch exit on CubiX (a world point supplied each step);
+* the last node is either kinematically attached to the drone's anchor point (supplied each step;
+  the lead applies :attr:`Wire.force_on_anchor_world` to the drone as ``xfrc_applied``), or — with
+  ``p_world_anchor=None`` — it is a free point mass ``anchor_mass_kg`` (drone + hook with motors
+  off, or a test mass) solved inside the rope, which is what the tie judge's hold test uses;
+* :attr:`Wire.force_on_exit_world` is the pull on CubiX at the exit.
+
+Measured with :func:`measure_wire_steps_per_s` (5 m wire draped over a 4 cm bar, ground plane,
+2 ms outer step, 4 substeps × 2 iterations, self-contact on) on this project's 2-core CPU box
+while other jobs were running (load ≈ 2–3), so treat these as lower bounds:
+
+=========================  ===========  ==============================
+nodes (segment)            wires        outer steps/s (× real time)
+=========================  ===========  ==============================
+126 (4 cm)                 1            ≈ 150 (0.30 ×)
+126 (4 cm)                 4            ≈ 49 (0.10 ×)
+41 (12.5 cm)               1 / 4        ≈ 234 / 60 (0.47 × / 0.12 ×)
+126, 2 substeps            1            ≈ 390 (0.78 ×)
+=========================  ===========  ==============================
+
+The cost is numpy call overhead (≈ 100 small array operations per substep), hardly N. Why
+still this choice: the variable rest length is a hard requirement (winding is how CubiX moves)
+and only the numpy rope has it; the flexcomp's speed does not help if every length change needs a
+recompile. It is *not* fast enough for the four-wire scene in real time yet; the next steps are
+to step all wires of a scene as one batched array (the chain solve is already O(N) per wire),
+fewer substeps (2 were unstable before the geometric-stiffness term below was added; not
+re-verified), or numba.
+
+Model
+-----
+* **Discretisation.** Nodes (N, 3) [m; world] and velocities (N, 3) [m/s; world]. The nominal
+  segment length ``l_seg`` is fixed at construction (``paid_out / (n_nodes - 1)``); the winch's
+  paid-out length L(t) is realised by the *first* segment (at the exit): winding shortens it and
+  removes a node when it drops below ``l_seg/2``, paying out lengthens it and inserts a node when it
+  exceeds ``1.5 l_seg``. Rescaling every segment to L/(N-1) instead would shrink the part of the
+  wire that is wrapped around a bar while CubiX climbs, which over-stretches the wrap; reeling at
+  the exit keeps the material where it is, as a real winch does.
+* **Mass.** ``mass_per_m_kg`` (default 2 g/m, a 1.5 mm Dyneema/UHMWPE braid is ≈ 1.5–2 g/m) lumped
+  on the nodes; gravity; linear velocity damping ``damping_per_s``.
+* **Stretch.** XPBD distance constraints C_k = |x_{k+1}-x_k| - r_k with compliance
+  α_k = r_k / EA. They are *unilateral*: a constraint only acts while its segment is longer than
+  rest (a rope sags and never pushes). Instead of Gauss–Seidel sweeps, which need ~N iterations to
+  carry a pull along a 100-node chain, each iteration solves the chain's tridiagonal system
+  (J W Jᵀ + α/h²) Δλ = C - α λ/h² exactly (LAPACK ``gtsv``, O(N)); the transverse part of each
+  node's correction is divided by 1 + w Σ λ/l (a Jacobi geometric-stiffness term), without which
+  the simultaneous update makes a taut wire zig-zag and explode above ≈ 100 N. With EA = 18 kN the wire
+  stretches 1 % at the winch's 180 N — that is the elastic tolerance (real Dyneema is ~10× stiffer;
+  the stiffness is capped so that force coupling with a 90 g drone at a 2 ms MuJoCo step stays
+  stable). Tension in segment k is λ_k / h² [N]; the end tensions are averaged over the substeps.
+* **Bending** is neglected (a thin braid).
+* **Contacts** with :class:`Capsule` (bars, branches, trunks), :class:`Box` (walls, CubiX) and
+  :class:`Plane` (ground): nodes are projected out of the primitive inflated by the rope radius;
+  for capsules also the interior of each segment (segment–axis closest points), so a 4 cm segment
+  cannot cut through a 2 cm bar. Coulomb friction acts on each node's tangential displacement over
+  the substep (static: cancelled while below μ_s × penetration; dynamic: reduced by μ_d ×
+  penetration), which gives the capstan effect on a wrapped bar.
+* **Self-contact** between non-adjacent segments (candidate pairs from a ``cKDTree`` on segment
+  midpoints): their closest points are kept ≥ ``self_contact_thickness_m`` apart, so the wire's
+  crossing over a bar exists physically.
+* **Hook.** The anchor node carries a hook of radius ``hook_radius_m``: it collides with the rope's
+  own segments (except the last ``hook_exclusion_m`` of wire, its own tail) at that radius and with
+  the primitives at ``anchor_radius_m``. Pulled along its tail by the winch, the hook stops against
+  the standing part where the wire crosses itself: that is the lock of the paper's tying method;
+  without the crossing nothing stops it and the wire slides off the bar.
+
+Known limitations
+-----------------
+* A wire under tension around a thin bar: the segment–bar projection (after the chain solve)
+  and the chain solve fight, leaving a few segments next to the bar transiently stretched by
+  10–25 % at a few N of tension (the reported tension is the chain's, so it stays right), and
+  the capstan friction comes out much weaker than e^{μθ}.
+* So far the planner's wrap does not lock: under winch tension the hook is dragged onto the bar
+  but the turn slides off instead of catching on the crossing (the tie judge's acceptance test
+  is an expected failure). Candidates: contacts inside the chain solve, finer segments near the
+  bar, a hook that grips the wire it touches.
+* Boxes collide with nodes only (no segment interiors); self-contact is resolved only near
+  capsules (``self_contact_margin_m``); a rope dragged very fast (> ~5 m/s) into a taut state
+  stretches past the 1 % tolerance, as a real elastic line with this EA would.
+
+Units are SI; every position is in the world frame (z up).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.linalg.lapack import dgtsv
+from scipy.spatial import cKDTree
+
+from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
+
+G_MPS2 = 9.80665
+
+
+# --------------------------------------------------------------------------------------------------
+# Collision primitives (plain numpy, so the lead can build them from the MuJoCo model's geoms)
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Capsule:
+    """Capsule / cylinder: segment p0 → p1 (3,) [m; world] inflated by ``radius_m`` [m].
+
+    A MuJoCo cylinder is treated as a capsule (its flat ends become hemispheres), which only
+    matters at a bar's very end.
+    """
+
+    p0_world: NDArray[np.float64]
+    p1_world: NDArray[np.float64]
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "p0_world", check_vector("p0_world", self.p0_world, 3))
+        object.__setattr__(self, "p1_world", check_vector("p1_world", self.p1_world, 3))
+        object.__setattr__(self, "radius_m", check_positive("radius_m", self.radius_m))
+        if np.linalg.norm(self.p1_world - self.p0_world) < 1e-9:
+            raise ValueError(f"Capsule p0_world and p1_world must differ, got {self.p0_world} twice")
+
+    @property
+    def axis_world(self) -> NDArray[np.float64]:
+        """Unit axis (3,) from p0 to p1 [world]."""
+        d = self.p1_world - self.p0_world
+        return d / np.linalg.norm(d)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Oriented box: centre (3,) [m; world], ``R_world_box`` (3, 3) (columns = box axes in world),
+    ``half_size_m`` (3,) [m] along the box axes."""
+
+    center_world: NDArray[np.float64]
+    R_world_box: NDArray[np.float64]
+    half_size_m: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center_world", check_vector("center_world", self.center_world, 3))
+        R = np.asarray(self.R_world_box, dtype=np.float64)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
+            raise ValueError(f"R_world_box must be a (3, 3) rotation, got {R!r}")
+        object.__setattr__(self, "R_world_box", R)
+        h = check_vector("half_size_m", self.half_size_m, 3)
+        if np.any(h <= 0):
+            raise ValueError(f"half_size_m must be > 0 on every axis, got {h}")
+        object.__setattr__(self, "half_size_m", h)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Half-space boundary {x : n·x = offset}; the free side is n·x > offset. Default: ground z = 0."""
+
+    normal_world: NDArray[np.float64] = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    offset_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = check_vector("normal_world", self.normal_world, 3)
+        if np.linalg.norm(n) < 1e-9:
+            raise ValueError(f"Plane normal_world must be non-zero, got {n}")
+        object.__setattr__(self, "normal_world", n / np.linalg.norm(n))
+        object.__setattr__(self, "offset_m", float(self.offset_m))
+
+
+Primitive = Capsule | Box | Plane
+
+
+class WireParams(BaseModel):
+    """Physical and numerical parameters of one wire. SI units."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mass_per_m_kg: float = Field(0.002, gt=0.0, le=1.0, description="Linear density [kg/m] (1.5 mm Dyneema braid ≈ 0.0015–0.002).")
+    diameter_m: float = Field(0.0015, gt=0.0, le=0.05, description="Wire diameter [m]; contacts use half of it.")
+    axial_stiffness_n: float = Field(18000.0, gt=0.0, description="EA [N]: strain = tension / EA (18 kN → 1 % at 180 N).")
+    damping_per_s: float = Field(1.0, ge=0.0, le=1000.0, description="Linear velocity damping of the nodes [1/s] (air drag, internal losses).")
+    gravity_mps2: float = Field(G_MPS2, ge=0.0, description="Gravity magnitude [m/s²], along -z world.")
+    friction_static: float = Field(0.5, ge=0.0, le=5.0, description="Static Coulomb coefficient, wire on primitives.")
+    friction_dynamic: float = Field(0.35, ge=0.0, le=5.0, description="Dynamic Coulomb coefficient, wire on primitives.")
+    self_contact: bool = Field(True, description="Enable segment–segment self-contact and the hook–wire contact.")
+    self_contact_thickness_m: float = Field(0.004, gt=0.0, le=0.1, description="Minimum distance between non-adjacent segments [m] (≥ diameter; a little more resists tunnelling).")
+    hook_radius_m: float = Field(0.025, ge=0.0, le=0.2, description="Radius of the anchor's hook against the wire's own segments [m].")
+    hook_exclusion_m: float = Field(0.12, ge=0.0, le=2.0, description="Wire length next to the anchor that the hook ignores (its own tail) [m].")
+    self_contact_margin_m: float = Field(0.15, gt=0.0, le=5.0, description="Self-contact is resolved only for segments within this distance of a capsule's surface (where crossings matter) [m].")
+    anchor_radius_m: float = Field(0.01, gt=0.0, le=0.3, description="Contact radius of the anchor node against primitives [m].")
+    anchor_mass_kg: float = Field(0.092, gt=0.0, le=100.0, description="Mass of the free anchor end (Tello 87 g + 5 g hook) [kg]; used only in free mode.")
+    substeps: int = Field(4, ge=1, le=100, description="XPBD substeps per call of Wire.step.")
+    iterations: int = Field(2, ge=1, le=20, description="Chain-solve + contact iterations per substep.")
+
+
+# --------------------------------------------------------------------------------------------------
+# Geometry helpers (vectorised)
+# --------------------------------------------------------------------------------------------------
+def closest_points_segments(
+    p0: NDArray[np.float64], p1: NDArray[np.float64], q0: NDArray[np.float64], q1: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Parameters (s, t) in [0, 1] of the closest points of segments p0→p1 and q0→q1 (all (K, 3)).
+
+    Clamped closed-form solution; parallel segments take s from the projection of q0.
+    """
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    den = a * e - b * b
+    tiny = 1e-14
+    a_s = np.maximum(a, tiny)
+    e_s = np.maximum(e, tiny)
+    s = np.where(den > 1e-12 * np.maximum(a * e, tiny), np.clip((b * f - c * e) / np.maximum(den, tiny), 0.0, 1.0), 0.0)
+    t = (b * s + f) / e_s
+    lo = t < 0.0
+    hi = t > 1.0
+    s = np.where(lo, np.clip(-c / a_s, 0.0, 1.0), np.where(hi, np.clip((b - c) / a_s, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    return s, t
+
+
+def point_segment_param(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Parameter t in [0, 1] of the point of segments a→b (K, 3) closest to p ((K, 3) or (3,))."""
+    ab = b - a
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    return np.clip(np.einsum("ij,ij->i", p - a, ab) / den, 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# The wire
+# --------------------------------------------------------------------------------------------------
+class Wire:
+    """One wire from a winch exit (node 0) to an anchor (last node).
+
+    Parameters
+    ----------
+    n_nodes: number of nodes at the initial paid-out length; fixes the nominal segment length
+        ``l_seg = paid_out_m / (n_nodes - 1)`` [m] (the node count then follows the paid-out length).
+    params: :class:`WireParams`.
+    p_world_exit: (3,) [m; world] winch exit.
+    p_world_anchor: (3,) [m; world] anchor end (also where a free anchor starts).
+    paid_out_m: free wire between exit and anchor [m]; default |anchor - exit|. If it exceeds the
+        straight distance, the initial rope is a parabola sagging downward with that arc length.
+    nodes_world: optional (n_nodes, 3) [m; world] initial polyline (overrides the straight/sagging
+        start; its ends should be the exit and the anchor).
+    obstacles: collision primitives (:class:`Capsule`, :class:`Box`, :class:`Plane`).
+    """
+
+    def __init__(
+        self,
+        n_nodes: int,
+        params: WireParams | None = None,
+        p_world_exit: ArrayLike = (0.0, 0.0, 0.0),
+        p_world_anchor: ArrayLike = (0.0, 0.0, -1.0),
+        paid_out_m: float | None = None,
+        nodes_world: ArrayLike | None = None,
+        obstacles: Sequence[Primitive] = (),
+    ) -> None:
+        n = check_int_at_least("n_nodes", n_nodes, 2)
+        self.params = params if params is not None else WireParams()
+        pe = check_vector("p_world_exit", p_world_exit, 3)
+        pa = check_vector("p_world_anchor", p_world_anchor, 3)
+        dist = float(np.linalg.norm(pa - pe))
+        L = dist if paid_out_m is None else check_positive("paid_out_m", paid_out_m)
+        if L <= 1e-6:
+            raise ValueError(f"paid_out_m must be > 1e-6 m, got {L!r}")
+        self.l_seg = L / (n - 1)
+        if nodes_world is not None:
+            x = check_points("nodes_world", nodes_world).copy()
+            if len(x) != n:
+                raise ValueError(f"nodes_world must have n_nodes={n} rows, got {len(x)}")
+        else:
+            x = _sagging_polyline(pe, pa, L, n)
+        self._x = x
+        self._v = np.zeros_like(x)
+        self._rest = np.full(n - 1, self.l_seg)
+        self._mu = np.zeros(n - 1)
+        self._mu_prev = np.zeros(n - 1)
+        self.obstacles: list[Primitive] = list(obstacles)
+        self._free_anchor = False
+        self._pe = pe.copy()
+        self._pa = pa.copy()
+        self._f_anchor = np.zeros(3)
+        self.tension_at_exit_n = 0.0
+        self.tension_at_anchor_n = 0.0
+        self.force_on_exit_world = np.zeros(3)
+        self.force_on_anchor_world = np.zeros(3)
+        self.time_s = 0.0
+        self._update_masses()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def nodes_world(self) -> NDArray[np.float64]:
+        """Node positions (N, 3) [m; world], exit first (a copy)."""
+        return self._x.copy()
+
+    @property
+    def velocities_world(self) -> NDArray[np.float64]:
+        """Node velocities (N, 3) [m/s; world] (a copy)."""
+        return self._v.copy()
+
+    @property
+    def n_nodes(self) -> int:
+        """Current node count (changes with the paid-out length)."""
+        return len(self._x)
+
+    @property
+    def paid_out_m(self) -> float:
+        """Rest length of the free wire, exit → anchor [m]."""
+        return float(self._rest.sum())
+
+    @property
+    def p_world_anchor(self) -> NDArray[np.float64]:
+        """Anchor node (3,) [m; world]."""
+        return self._x[-1].copy()
+
+    @property
+    def anchor_is_free(self) -> bool:
+        """Whether the last step treated the anchor as a free point mass."""
+        return self._free_anchor
+
+    @property
+    def segment_tensions_n(self) -> NDArray[np.float64]:
+        """Tension (N-1,) [N] of every segment after the last substep (0 for slack segments)."""
+        h = self._last_h if hasattr(self, "_last_h") else 1.0
+        return np.maximum(self._mu, 0.0) / (h * h)
+
+    def length_m(self) -> float:
+        """Current geometric length (sum of segment lengths) [m]."""
+        return float(np.linalg.norm(np.diff(self._x, axis=0), axis=1).sum())
+
+    def max_segment_stretch(self) -> float:
+        """Largest segment strain (|segment| / rest - 1) [-]; ≤ 0 when everything is slack."""
+        ln = np.linalg.norm(np.diff(self._x, axis=0), axis=1)
+        return float((ln / self._rest - 1.0).max())
+
+    # ------------------------------------------------------------------ length changes
+    def _update_masses(self) -> None:
+        rho = self.params.mass_per_m_kg
+        m = np.zeros(len(self._x))
+        m[:-1] += 0.5 * rho * self._rest
+        m[1:] += 0.5 * rho * self._rest
+        m = np.maximum(m, 1e-9)
+        self._m = m
+        w = 1.0 / m
+        w[0] = 0.0
+        if self._free_anchor:
+            w[-1] = 1.0 / (m[-1] + self.params.anchor_mass_kg)
+        else:
+            w[-1] = 0.0
+        self._w = w
+        self._radius = np.full(len(self._x), 0.5 * self.params.diameter_m)
+        self._radius[-1] = max(self.params.anchor_radius_m, 0.5 * self.params.diameter_m)
+
+    def _set_paid_out(self, L: float) -> None:
+        """Realise paid-out length L [m] at the exit segment, inserting/removing nodes."""
+        L = max(float(L), 1e-4)
+        changed = False
+        tail = float(self._rest[1:].sum())
+        r0 = L - tail
+        while r0 > 1.5 * self.l_seg:
+            # insert a node on segment 0, l_seg away from node 1 (material comes off the drum)
+            x0, x1 = self._x[0], self._x[1]
+            d = x1 - x0
+            ln = float(np.linalg.norm(d))
+            frac = max(0.0, 1.0 - self.l_seg / max(r0, 1e-12))
+            xn = x0 + frac * d if ln > 0 else x0.copy()
+            self._x = np.insert(self._x, 1, xn, axis=0)
+            self._v = np.insert(self._v, 1, 0.5 * (self._v[0] + self._v[1]), axis=0)
+            self._rest = np.insert(self._rest, 1, self.l_seg)
+            self._mu = np.insert(self._mu, 1, self._mu[0])
+            self._mu_prev = np.insert(self._mu_prev, 1, self._mu_prev[0])
+            r0 -= self.l_seg
+            changed = True
+        while r0 < 0.5 * self.l_seg and len(self._x) > 2:
+            # node 1 goes onto the drum: merge segments 0 and 1
+            r0 += self._rest[1]
+            self._x = np.delete(self._x, 1, axis=0)
+            self._v = np.delete(self._v, 1, axis=0)
+            self._rest = np.delete(self._rest, 1)
+            self._mu = np.delete(self._mu, 1)
+            self._mu_prev = np.delete(self._mu_prev, 1)
+            changed = True
+        self._rest[0] = max(r0, 1e-4)
+        if changed or True:
+            self._update_masses()
+
+    # ------------------------------------------------------------------ stepping
+    def step(
+        self,
+        dt: float,
+        p_world_exit: ArrayLike,
+        p_world_anchor: ArrayLike | None = None,
+        paid_out_m: float | None = None,
+        f_world_anchor_ext: ArrayLike | None = None,
+    ) -> None:
+        """Advance the wire by ``dt`` [s] (split into ``params.substeps``).
+
+        p_world_exit: (3,) [m; world] exit at the end of the step (linearly interpolated from the
+            previous one over the substeps).
+        p_world_anchor: (3,) [m; world] kinematic anchor at the end of the step, or None for a free
+            anchor point mass (``params.anchor_mass_kg``) driven by gravity, the wire and
+            ``f_world_anchor_ext`` (3,) [N; world].
+        paid_out_m: winch's paid-out length [m] at the end of the step (None: unchanged).
+        """
+        h_out = check_positive("dt", dt)
+        pe1 = check_vector("p_world_exit", p_world_exit, 3)
+        free = p_world_anchor is None
+        pa1 = self._x[-1].copy() if free else check_vector("p_world_anchor", p_world_anchor, 3)
+        f_ext = np.zeros(3) if f_world_anchor_ext is None else check_vector("f_world_anchor_ext", f_world_anchor_ext, 3)
+        if free != self._free_anchor:
+            self._free_anchor = free
+            self._update_masses()
+        L0 = self.paid_out_m
+        L1 = L0 if paid_out_m is None else check_positive("paid_out_m", paid_out_m, allow_zero=True)
+        pe0, pa0 = self._x[0].copy(), self._x[-1].copy()
+        ns = self.params.substeps
+        h = h_out / ns
+        self._last_h = h
+        t_exit = 0.0
+        f_exit = np.zeros(3)
+        t_anchor = 0.0
+        f_anchor = np.zeros(3)
+        for k in range(1, ns + 1):
+            a = k / ns
+            if L1 != L0:
+                self._set_paid_out(L0 + a * (L1 - L0))
+            pa = None if free else pa0 + a * (pa1 - pa0)
+            self._substep(h, pe0 + a * (pe1 - pe0), pa, f_ext)
+            T = np.maximum(self._mu, 0.0) / (h * h)
+            d0 = self._x[1] - self._x[0]
+            dn = self._x[-2] - self._x[-1]
+            t_exit += T[0]
+            t_anchor += T[-1]
+            f_exit += T[0] * d0 / max(float(np.linalg.norm(d0)), 1e-12)
+            f_anchor += T[-1] * dn / max(float(np.linalg.norm(dn)), 1e-12)
+        self.tension_at_exit_n = t_exit / ns
+        self.tension_at_anchor_n = t_anchor / ns
+        self.force_on_exit_world = f_exit / ns
+        self.force_on_anchor_world = f_anchor / ns
+        self.time_s += h_out
+
+    def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
+        P = self.params
+        x, v, w = self._x, self._v, self._w
+        dyn = w > 0
+        v[:, 2] -= np.where(dyn, h * P.gravity_mps2, 0.0)
+        if pa is None:
+            v[-1] += h * w[-1] * f_ext
+        if P.damping_per_s > 0:
+            v *= math.exp(-P.damping_per_s * h)
+        p = x + h * v
+        p[0] = pe
+        if pa is not None:
+            p[-1] = pa
+        self._mu_prev = self._mu.copy()
+        self._mu[:] = 0.0
+        for it in range(P.iterations):
+            res = self._solve_chain(p, h)
+            last = it == P.iterations - 1
+            if last:
+                # extra Newton steps only when the chain is far from converged (a wire snapping taut)
+                extra = 0
+                while res > 1e-4 * self.l_seg and extra < 8:
+                    res = self._solve_chain(p, h)
+                    extra += 1
+            self._collide(p, x, friction=last)
+            if P.self_contact and last:
+                self._self_contact(p)
+        self._v = (p - x) / h
+        self._x = p
+
+    def _solve_chain(self, p: NDArray[np.float64], h: float) -> float:
+        """One exact Newton step of all (active, unilateral) distance constraints.
+
+        Active set: segments stretched now, or taut in the previous substep (warm start, so a
+        hanging rope is solved as one piece), refined by a few passes that drop segments whose
+        multiplier would push and add slack ones that the solve would stretch.
+        """
+        w = self._w
+        mu = self._mu
+        d = p[1:] - p[:-1]
+        ln = np.sqrt(np.einsum("ij,ij->i", d, d))
+        n = d / np.maximum(ln, 1e-12)[:, None]
+        C = ln - self._rest
+        active = (C > 0.0) | (mu > 0.0) | (self._mu_prev > 0.0)
+        if not active.any():
+            return 0.0
+        at = self._rest / (self.params.axial_stiffness_n * h * h)
+        diag0 = w[:-1] + w[1:] + at
+        rhs0 = C - at * mu
+        off0 = -w[1:-1] * np.einsum("ij,ij->i", n[:-1], n[1:])
+        for _ in range(6):
+            off = np.where(active[:-1] & active[1:], off0, 0.0)
+            diag = np.where(active, diag0, 1.0)
+            rhs = np.where(active, rhs0, 0.0)
+            if len(diag) == 1:
+                dmu = rhs / diag
+            else:
+                _, _, _, dmu, info = dgtsv(off.copy(), diag, off.copy(), rhs)
+                if info != 0:  # singular (cannot happen with α > 0); fall back to Jacobi
+                    dmu = rhs / diag
+            # a slack, previously taut segment whose multiplier would push goes slack
+            push = active & (mu + dmu < 0.0) & (C <= 0.0)
+            # linearised constraint change of the inactive rows: ΔC = -(A Δμ)
+            dC = np.zeros_like(dmu)
+            dC[:-1] -= off0 * dmu[1:]
+            dC[1:] -= off0 * dmu[:-1]
+            pull = ~active & (C + dC > 0.0)
+            if not push.any() and not pull.any():
+                break
+            active = (active & ~push) | pull
+        # stretched segments are solved as bilateral within the step (a multiplier may come out
+        # slightly negative in a folded, snapping wire; the segment then just ends at rest length)
+        dmu = np.where(active, dmu, 0.0)
+        mu += dmu
+        corr = n * dmu[:, None]
+        D = np.zeros_like(p)
+        D[:-1] += w[:-1, None] * corr
+        D[1:] -= w[1:, None] * corr
+        # Geometric stiffness (Jacobi): a taut wire resists sideways node motion with stiffness
+        # μ/l from each neighbouring segment; without it the simultaneous (Jacobi-like) Newton
+        # update amplifies zig-zag modes once T h² / (m l) ≳ 1. Scale the transverse part of each
+        # node's correction by 1 / (1 + w Σ μ/l).
+        g = np.zeros(len(p))
+        mpos = np.maximum(mu, 0.0) / np.maximum(ln, 1e-12)
+        g[:-1] += mpos
+        g[1:] += mpos
+        tang = np.zeros_like(p)
+        tang[:-1] += n
+        tang[1:] += n
+        tang /= np.maximum(np.linalg.norm(tang, axis=1), 1e-12)[:, None]
+        par = np.einsum("ij,ij->i", D, tang)[:, None] * tang
+        p += par + (D - par) / (1.0 + w * g)[:, None]
+        return float(np.abs(np.where(active, rhs0, 0.0)).max())
+
+    # ------------------------------------------------------------------ contacts
+    def _collide(self, p: NDArray[np.float64], x_start: NDArray[np.float64], friction: bool) -> None:
+        dyn = self._w > 0
+        self._near_mask = np.zeros(len(p), dtype=bool)
+        for prim in self.obstacles:
+            if isinstance(prim, Capsule):
+                self._collide_capsule(p, x_start, prim, dyn, friction)
+            elif isinstance(prim, Box):
+                self._collide_box(p, x_start, prim, dyn, friction)
+            else:
+                self._collide_plane(p, x_start, prim, dyn, friction)
+
+    def _apply_friction(self, p, x_start, idx, normal, depth) -> None:
+        if not len(idx):
+            return
+        P = self.params
+        disp = p[idx] - x_start[idx]
+        tang = disp - np.einsum("ij,ij->i", disp, normal)[:, None] * normal
+        tl = np.linalg.norm(tang, axis=1)
+        static = tl < P.friction_static * depth
+        scale = np.where(static, 1.0, np.minimum(P.friction_dynamic * depth / np.maximum(tl, 1e-15), 1.0))
+        p[idx] -= scale[:, None] * tang
+
+    def _collide_capsule(self, p, x_start, c: Capsule, dyn, friction: bool) -> None:
+        a, b = c.p0_world, c.p1_world
+        ab = b - a
+        ab2 = float(ab @ ab)
+        R = c.radius_m
+        r_max = float(self._radius.max())
+        seg_max = float(self._rest.max())
+        # quick reject on the capsule's bounding sphere
+        mid = 0.5 * (a + b)
+        reach = 0.5 * math.sqrt(ab2) + R + seg_max + r_max
+        dm = p - mid
+        near = np.nonzero(np.einsum("ij,ij->i", dm, dm) < reach * reach)[0]
+        if not len(near):
+            return
+        # nodes
+        pn = p[near]
+        t = np.clip((pn - a) @ ab / ab2, 0.0, 1.0)
+        dv = pn - (a + t[:, None] * ab)
+        dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+        self._near_mask[near[dist < R + self.params.self_contact_margin_m]] = True
+        pen = R + self._radius[near] - dist
+        m = (pen > 0.0) & dyn[near]
+        if m.any():
+            hit = near[m]
+            nrm = self._normals(dv[m], dist[m], ab)
+            p[hit] += pen[m, None] * nrm
+            if friction:
+                self._apply_friction(p, x_start, hit, nrm, pen[m])
+        # segment interiors (a segment bridging over the bar with both nodes outside): both
+        # endpoints must then lie within R + segment length of the axis
+        close = np.zeros(len(p), dtype=bool)
+        close[near[dist < R + seg_max + r_max]] = True
+        si = np.nonzero(close[:-1] & close[1:])[0]
+        if not len(si):
+            return
+        p0, p1 = p[si], p[si + 1]
+        aa = np.broadcast_to(a, p0.shape)
+        bb = np.broadcast_to(b, p0.shape)
+        s, tt = closest_points_segments(p0, p1, aa, bb)
+        cp = p0 + s[:, None] * (p1 - p0)
+        dv = cp - (a + tt[:, None] * ab)
+        dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+        pen = R + 0.5 * self.params.diameter_m - dist
+        m = (s > 0.02) & (s < 0.98) & (pen > 0.0)
+        if not m.any():
+            return
+        si, s, dv, dist, pen = si[m], s[m], dv[m], dist[m], pen[m]
+        nrm = self._normals(dv, dist, ab)
+        w0, w1 = self._w[si], self._w[si + 1]
+        den = (1 - s) ** 2 * w0 + s**2 * w1
+        lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
+        acc = np.zeros((len(p), 3))
+        cnt = np.zeros(len(p))
+        np.add.at(acc, si, ((1 - s) * w0 * lam)[:, None] * nrm)
+        np.add.at(acc, si + 1, (s * w1 * lam)[:, None] * nrm)
+        np.add.at(cnt, si, 1.0)
+        np.add.at(cnt, si + 1, 1.0)
+        sel = cnt > 0
+        p[sel] += acc[sel] / cnt[sel, None]
+        if friction:  # Coulomb friction on both nodes of a segment touching the bar mid-span
+            nodes = np.concatenate([si, si + 1])
+            depth = np.concatenate([(1 - s) * pen, s * pen])
+            nrm2 = np.vstack([nrm, nrm])
+            keep = self._w[nodes] > 0
+            self._apply_friction(p, x_start, nodes[keep], nrm2[keep], depth[keep])
+
+    @staticmethod
+    def _normals(dv: NDArray[np.float64], dist: NDArray[np.float64], axis: NDArray[np.float64]) -> NDArray[np.float64]:
+        nrm = dv / np.maximum(dist, 1e-12)[:, None]
+        bad = dist < 1e-9
+        if bad.any():  # pragma: no cover - degenerate  # on the axis: push perpendicular to it, upward when possible
+            up = np.array([0.0, 0.0, 1.0])
+            perp = up - (up @ axis) / (axis @ axis) * axis
+            if np.linalg.norm(perp) < 1e-6:
+                perp = np.array([1.0, 0.0, 0.0])
+            nrm[bad] = perp / np.linalg.norm(perp)
+        return nrm
+
+    def _collide_box(self, p, x_start, bx: Box, dyn, friction: bool) -> None:
+        Rw = bx.R_world_box
+        hs = bx.half_size_m
+        loc = (p - bx.center_world) @ Rw
+        r = self._radius
+        outside_far = np.any(np.abs(loc) > hs + r[:, None], axis=1)
+        cand = np.nonzero(~outside_far & dyn)[0]
+        if not len(cand):
+            return
+        lc = loc[cand]
+        q = np.clip(lc, -hs, hs)
+        d = lc - q
+        dist = np.linalg.norm(d, axis=1)
+        inside = dist < 1e-12
+        nrm_l = np.zeros_like(lc)
+        pen = np.zeros(len(cand))
+        out = ~inside
+        nrm_l[out] = d[out] / dist[out, None]
+        pen[out] = r[cand][out] - dist[out]
+        if inside.any():
+            gap = hs - np.abs(lc[inside])
+            ax = np.argmin(gap, axis=1)
+            sgn = np.sign(lc[inside, ax])
+            sgn[sgn == 0] = 1.0
+            nl = np.zeros((inside.sum(), 3))
+            nl[np.arange(len(ax)), ax] = sgn
+            nrm_l[inside] = nl
+            pen[inside] = gap[np.arange(len(ax)), ax] + r[cand][inside]
+        m = pen > 0
+        if not m.any():
+            return
+        idx = cand[m]
+        nrm = nrm_l[m] @ Rw.T
+        p[idx] += pen[m, None] * nrm
+        if friction:
+            self._apply_friction(p, x_start, idx, nrm, pen[m])
+
+    def _collide_plane(self, p, x_start, pl: Plane, dyn, friction: bool) -> None:
+        n = pl.normal_world
+        pen = self._radius - (p @ n - pl.offset_m)
+        idx = np.nonzero((pen > 0) & dyn)[0]
+        if not len(idx):
+            return
+        p[idx] += pen[idx, None] * n
+        if friction:
+            self._apply_friction(p, x_start, idx, np.broadcast_to(n, (len(idx), 3)), pen[idx])
+
+    def _self_contact(self, p: NDArray[np.float64]) -> None:
+        P = self.params
+        w = self._w
+        M = len(p) - 1
+        seg_ids = np.nonzero(self._near_mask[:-1] | self._near_mask[1:])[0]
+        if M >= 3 and len(seg_ids) >= 3:
+            thick = P.self_contact_thickness_m
+            mids = 0.5 * (p[seg_ids + 1] + p[seg_ids])
+            dseg = p[seg_ids + 1] - p[seg_ids]
+            seg_len = np.sqrt(np.einsum("ij,ij->i", dseg, dseg))
+            rad = float(seg_len.max()) + thick
+            if len(seg_ids) > 48:
+                pairs = cKDTree(mids).query_pairs(rad, output_type="ndarray")
+            else:  # brute force is cheaper than building a tree for a few segments
+                dd = mids[:, None, :] - mids[None, :, :]
+                ii, jj = np.nonzero(np.triu((dd * dd).sum(axis=2) < rad * rad, k=2))
+                pairs = np.stack([ii, jj], axis=1)
+            if len(pairs):
+                i, j = seg_ids[pairs[:, 0]], seg_ids[pairs[:, 1]]
+                keep = np.abs(i - j) >= 2
+                i, j = i[keep], j[keep]
+                if len(i):
+                    self._push_segments(p, i, j, thick)
+        # hook on the anchor against the rest of the wire
+        if P.hook_radius_m > 0 and M >= 2:
+            arc_from_anchor = np.cumsum(self._rest[::-1])[::-1]  # wire from segment k's start to the anchor
+            far = np.nonzero(arc_from_anchor - self._rest > P.hook_exclusion_m)[0]
+            if len(far):
+                a, b = p[far], p[far + 1]
+                t = point_segment_param(p[-1], a, b)
+                cp = a + t[:, None] * (b - a)
+                dv = p[-1] - cp
+                dist = np.linalg.norm(dv, axis=1)
+                pen = P.hook_radius_m + 0.5 * P.diameter_m - dist
+                m = pen > 0
+                if m.any():
+                    k, t, dv, dist, pen = far[m], t[m], dv[m], dist[m], pen[m]
+                    nrm = dv / np.maximum(dist, 1e-12)[:, None]
+                    if w[-1] > 0.0:
+                        # free anchor: the wire it meets is held by tension and the bar, so only
+                        # the hook moves (the deepest contact decides; the others follow)
+                        worst = int(np.argmax(pen))
+                        p[-1] += pen[worst] * nrm[worst]
+                    else:
+                        # kinematic anchor (a flying drone): it pushes the wire aside
+                        w0, w1 = w[k], w[k + 1]
+                        den = (1 - t) ** 2 * w0 + t**2 * w1
+                        lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
+                        np.add.at(p, k, -((1 - t) * w0 * lam)[:, None] * nrm)
+                        np.add.at(p, k + 1, -(t * w1 * lam)[:, None] * nrm)
+
+    def _push_segments(self, p, i, j, thick: float) -> None:
+        w = self._w
+        s, t = closest_points_segments(p[i], p[i + 1], p[j], p[j + 1])
+        cp = p[i] + s[:, None] * (p[i + 1] - p[i])
+        cq = p[j] + t[:, None] * (p[j + 1] - p[j])
+        dv = cp - cq
+        dist = np.linalg.norm(dv, axis=1)
+        pen = thick - dist
+        m = pen > 0
+        if not m.any():
+            return
+        i, j, s, t, dv, dist, pen = i[m], j[m], s[m], t[m], dv[m], dist[m], pen[m]
+        nrm = dv / np.maximum(dist, 1e-12)[:, None]
+        bad = dist < 1e-12
+        if bad.any():
+            nrm[bad] = np.array([0.0, 0.0, 1.0])
+        wi0, wi1, wj0, wj1 = w[i], w[i + 1], w[j], w[j + 1]
+        den = (1 - s) ** 2 * wi0 + s**2 * wi1 + (1 - t) ** 2 * wj0 + t**2 * wj1
+        lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
+        acc = np.zeros_like(p)
+        cnt = np.zeros(len(p))
+        for idx, wt, sign in ((i, (1 - s) * wi0, 1.0), (i + 1, s * wi1, 1.0), (j, (1 - t) * wj0, -1.0), (j + 1, t * wj1, -1.0)):
+            np.add.at(acc, idx, (sign * wt * lam)[:, None] * nrm)
+            np.add.at(cnt, idx, 1.0)
+        sel = cnt > 0
+        p[sel] += acc[sel] / cnt[sel, None]
+
+
+def _sagging_polyline(pe: NDArray[np.float64], pa: NDArray[np.float64], L: float, n: int) -> NDArray[np.float64]:
+    """n points from pe to pa whose polyline length is ≈ L, sagging in -z (a parabola) if L > chord."""
+    u = np.linspace(0.0, 1.0, n)
+    line = pe[None, :] + u[:, None] * (pa - pe)[None, :]
+    chord = float(np.linalg.norm(pa - pe))
+    if L <= chord * (1 + 1e-9) or n < 3:
+        return line
+    down = np.array([0.0, 0.0, -1.0])
+    if chord > 1e-9:
+        e = (pa - pe) / chord
+        down = down - (down @ e) * e
+        down = down / np.linalg.norm(down) if np.linalg.norm(down) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    shape = 4.0 * u * (1.0 - u)
+
+    def length(depth: float) -> float:
+        pts = line + depth * shape[:, None] * down
+        return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+    lo, hi = 0.0, max(L, 1e-3)
+    while length(hi) < L:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if length(mid) < L else (lo, mid)
+    # resample by arc length so that every segment starts at its rest length
+    uf = np.linspace(0.0, 1.0, 40 * n)
+    fine = pe[None, :] + uf[:, None] * (pa - pe)[None, :] + 0.5 * (lo + hi) * (4.0 * uf * (1.0 - uf))[:, None] * down
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    target = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(target, s, fine[:, k]) for k in range(3)], axis=1)
+
+
+def measure_wire_steps_per_s(
+    n_wires: int = 1, n_nodes: int = 126, steps: int = 300, dt: float = 0.002, params: WireParams | None = None
+) -> dict[str, float]:
+    """Benchmark (not asserted): ``n_wires`` 5 m wires draped over a 4 cm bar, stepped ``steps`` times.
+
+    Returns ``steps_per_s`` (outer steps of all wires together per wall second), ``real_time_factor``
+    (= steps_per_s · dt), ``n_nodes`` and ``substeps``.
+    """
+    P = params if params is not None else WireParams()
+    wires = []
+    for k in range(n_wires):
+        y = 0.5 * k
+        bar = Capsule(np.array([-1.0, y - 0.5, 1.5]), np.array([1.0, y - 0.5, 1.5]), 0.02)
+        pe = np.array([1.0, y - 0.5, 0.3])
+        pa = np.array([-0.6, y - 0.5, 0.2])
+        nodes = np.vstack([
+            np.linspace(pe, [0.0, y - 0.5, 1.53], n_nodes // 2, endpoint=False),
+            np.linspace([0.0, y - 0.5, 1.53], pa, n_nodes - n_nodes // 2),
+        ])
+        L = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
+        wires.append(Wire(n_nodes, P, pe, pa, paid_out_m=L, nodes_world=nodes, obstacles=[bar, Plane()]))
+    for wi in wires:  # warm-up
+        wi.step(dt, wi.nodes_world[0], wi.p_world_anchor)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        for wi in wires:
+            wi.step(dt, wi._pe, wi._pa)
+    el = time.perf_counter() - t0
+    sps = steps / el
+    return {"steps_per_s": sps, "real_time_factor": sps * dt, "n_nodes": float(n_nodes), "substeps": float(P.substeps)}
+
+
+__all__ = [
+    "Box",
+    "Capsule",
+    "Plane",
+    "Primitive",
+    "Wire",
+    "WireParams",
+    "closest_points_segments",
+    "measure_wire_steps_per_s",
+    "point_segment_param",
+]
+
+if __name__ == "__main__":  # pragma: no cover
+    for nw in (1, 4):
+        print(nw, measure_wire_steps_per_s(nw))
