@@ -49,6 +49,38 @@ def control_tick_benchmark(n_ticks: int = 3000, seed: int = 0, config: StackConf
     return {"control_tick_ms_per_anchor": float(np.median(ms)), "control_tick_ms_p90": float(np.percentile(ms, 90))}
 
 
+def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3.0) -> dict[str, float]:
+    """Simulator speed: four anchors flying on their wires, the D455 rendering at its configured rate.
+
+    ``sim_real_time_factor`` = simulated seconds per wall second (physics + Tello controllers + wires +
+    winches + RGB-D rendering; no detector yet). ``render_ms_median``: one 848×480 RGB-D frame.
+    """
+    from flyanchor.sim.camera import measure_render_ms
+    from flyanchor.sim.world import SimWorld
+
+    world = SimWorld(scenario, seed)
+    try:
+        world.set_helipads(True)
+        for i in range(len(world.drones)):
+            world.winch_command(i, 3.0)
+        world.advance(1.0)
+        for i in range(len(world.drones)):
+            world.takeoff(i)
+        frames = 0
+        t0 = time.perf_counter()
+        n = int(round(sim_s / world.dt))
+        for _ in range(n):
+            world.step()
+            if world.camera_frame() is not None:
+                frames += 1
+        wall = time.perf_counter() - t0
+    finally:
+        world.close()
+    render = measure_render_ms(scenario=scenario, seed=seed, frames=20)
+    return {"sim_real_time_factor": sim_s / wall, "sim_camera_rate_hz": frames / sim_s,
+            "render_ms_median": float(render.get("rgbd_ms_median", render.get("rgbd_ms", float("nan"))))}
+
+
 def run_benchmarks(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
     """All benchmark keys of the stack, plus the machine they were measured on."""
     from flyanchor.bench_perception import run_perception_benchmark
@@ -56,4 +88,5 @@ def run_benchmarks(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
     out: dict[str, Any] = {"machine": platform.machine(), "python": platform.python_version(), "numpy": np.__version__}
     out.update(run_perception_benchmark(repeats=repeats, seed=seed))
     out.update(control_tick_benchmark(seed=seed))
+    out.update(sim_benchmark(seed=seed))
     return out

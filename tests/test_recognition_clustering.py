@@ -181,3 +181,23 @@ def test_voxel_keys_match_integer_cells() -> None:
     cells -= cells.min(axis=0)
     dims = cells.max(axis=0) + 1
     np.testing.assert_array_equal(voxel_keys(pts, vs), (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_component_roots_random_graphs_equal_scipy(seed: int) -> None:
+    """Random sparse graphs, long chains in random index order and duplicate edges: the hook-and-compress
+    core returns the smallest index of each scipy connected component."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    perm = rng.permutation(n)
+    chain_i, chain_j = perm[:-1][: n // 2], perm[1:][: n // 2]  # one long path over half the nodes
+    rand_i, rand_j = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
+    i = np.r_[chain_i, rand_i, rand_i[:100]]
+    j = np.r_[chain_j, rand_j, rand_j[:100]]
+    n_comp, lab = connected_components(coo_matrix((np.ones(i.size), (i, j)), shape=(n, n)), directed=False)
+    first = np.full(n_comp, n)
+    np.minimum.at(first, lab, np.arange(n))
+    np.testing.assert_array_equal(connected_component_roots(n, i, j), first[lab])

@@ -107,14 +107,16 @@ def _component_roots(n: int, lo: NDArray[np.intp], hi: NDArray[np.intp]) -> NDAr
     i, j = lo, hi
     while True:
         # Compress: parent[x] <= x always holds, so hooking larger roots to smaller ones never makes a cycle.
+        # Two pointer jumps per pass (parent[parent[parent[x]]] ...) halve the passes; a root is a fixed point.
         while True:
             grand = parent[parent]
-            if np.array_equal(grand, parent):
+            if (grand == parent).all():
                 break
-            parent = grand
+            parent = grand[grand]
         pi, pj = parent[i], parent[j]
-        open_edges = pi != pj
-        if not open_edges.any():
+        # Integer positions, not a boolean mask: four gathers by index beat four boolean selections.
+        open_edges = np.flatnonzero(pi != pj)
+        if open_edges.size == 0:
             return parent
         i, j, pi, pj = i[open_edges], j[open_edges], pi[open_edges], pj[open_edges]
         np.minimum.at(parent, np.maximum(pi, pj), np.minimum(pi, pj))

@@ -133,6 +133,9 @@ class D455Camera:
         self._option.geomgroup[:] = [1 if g in geom_groups else 0 for g in range(len(self._option.geomgroup))]
         self._option.sitegroup[:] = 0
         self._next_s = 0.0
+        #: Optional callback that adds geoms to the scene after ``update_scene`` (e.g. the simulated
+        #: wires, which are not MuJoCo bodies). Called with the renderer's ``MjvScene``.
+        self.scene_hook: Callable[[mujoco.MjvScene], None] | None = None
         self._zfar_m = float(model.vis.map.zfar * model.stat.extent)
 
     @classmethod
@@ -157,6 +160,8 @@ class D455Camera:
 
     def _update(self, data: mujoco.MjData) -> None:
         self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._option)
+        if self.scene_hook is not None:
+            self.scene_hook(self._renderer.scene)
 
     def _depth_raw(self) -> NDArray[np.float32]:
         self._renderer.enable_depth_rendering()

@@ -1,0 +1,336 @@
+"""The simulated world: MuJoCo physics + Tello controllers + XPBD wires + winches + D455 + T265.
+
+:class:`SimWorld` owns the truth. The stack may only use its *sensor* and *command* methods:
+
+* sensors: :meth:`SimWorld.camera_frame` (rendered RGB-D at the camera rate, pose of the optical
+  frame as CubiX's own kinematics report it, i.e. built on the noisy T265 pose),
+  :meth:`SimWorld.drone_odometry` (each Tello's VO in its own odom frame),
+  :meth:`SimWorld.cubix_pose_t265` (CubiX's pose with noise and slow drift),
+  :meth:`SimWorld.winch_reading` (paid-out length and tension);
+* commands: drones (take-off, land, rc, emergency), winches (length / speed / hold), the pan-tilt
+  head and the helipads.
+
+Everything under :attr:`SimWorld.truth` is for scoring and tests only.
+
+Stepping: every MuJoCo step (``physics.timestep``, 2 ms) the drones' flight controllers write
+their motor wrenches, the wires' last end forces are applied to the drones (at the anchor site) and
+to CubiX (at the winch exit) through ``qfrc_applied``, then ``mj_step``. The wires and winches are
+stepped every ``wire_every`` physics steps with their own substeps (see
+:mod:`flyanchor.sim.wire`): the winch's paid-out length sets the wire's length, the wire's
+tension loads the winch.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from flyanchor.frames import invert_transform, make_transform  # noqa: E402
+from flyanchor.sim.camera import D455Camera, RgbdFrame  # noqa: E402
+from flyanchor.sim.mjcf import (  # noqa: E402
+    T_world_body,
+    T_world_camera_optical,
+    T_world_site,
+    build_model,
+    make_data,
+    set_helipads,
+    set_pan_tilt,
+)
+from flyanchor.sim.scenario import Scenario, load_scenario  # noqa: E402
+from flyanchor.sim.tello import TelloDrone, TelloParams  # noqa: E402
+from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
+from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
+
+
+class SimWorldConfig(BaseModel):
+    """Simulator settings that are not part of a scene."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    wire_every: int = Field(1, ge=1, description="physics steps per wire/winch step [-] (wire dt = wire_every × timestep). The wire's pull on a 92 g drone is coupled explicitly: stability needs (EA / L)·dt² / m_drone < 1, so keep 1 unless the wires are long and soft")
+    wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
+    wire_segment_m: float = Field(0.05, gt=0.0, le=0.5, description="wire segment length at start [m]")
+    initial_slack_m: float = Field(0.3, ge=0.0, description="wire paid out beyond the exit→anchor distance at start [m]")
+    render_wires: bool = Field(True, description="draw the wires into the D455 images (thin capsules)")
+    wire_render_radius_m: float = Field(0.002, gt=0.0, description="radius the wires are drawn with [m]")
+
+
+@dataclass(frozen=True)
+class OdomMessage:
+    """One Tello VO message, all in that drone's odom frame (origin and heading at take-off)."""
+
+    p_odom: NDArray[np.float64]
+    """Position (3,) [m; odom frame]."""
+    v_odom: NDArray[np.float64]
+    """Velocity (3,) [m/s; odom frame]."""
+    yaw_odom: float
+    """Yaw [rad; odom frame]."""
+    t_s: float
+    """Simulation time of the message [s]."""
+
+
+@dataclass(frozen=True)
+class WinchReading:
+    """What a winch module reports."""
+
+    paid_out_m: float
+    """Wire paid out from the drum [m]."""
+    tension_n: float
+    """Measured wire tension [N]."""
+    stalled: bool
+    """True while the tension limit stops winding."""
+
+
+def _obstacles_from_model(model: mujoco.MjModel, data: mujoco.MjData, group: int = 0) -> list[Primitive]:
+    """Static environment geoms of ``group`` as wire collision primitives [world]."""
+    out: list[Primitive] = []
+    for g in range(model.ngeom):
+        if model.geom_group[g] != group or model.geom_bodyid[g] != 0:
+            continue
+        t = model.geom_type[g]
+        p = data.geom_xpos[g].copy()
+        R = data.geom_xmat[g].reshape(3, 3).copy()
+        size = model.geom_size[g]
+        if t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+            half = float(size[1]) * R[:, 2]
+            out.append(Capsule(p - half, p + half, float(size[0])))
+        elif t == mujoco.mjtGeom.mjGEOM_BOX:
+            out.append(Box(p, R, size[:3].copy()))
+        elif t == mujoco.mjtGeom.mjGEOM_PLANE:
+            n = R[:, 2]
+            out.append(Plane(n, float(n @ p)))
+    return out
+
+
+class SimTruth:
+    """Ground truth of a :class:`SimWorld` — for scoring and tests, never for the stack."""
+
+    def __init__(self, world: "SimWorld") -> None:
+        self._w = world
+
+    def T_world_cubix(self) -> NDArray[np.float64]:
+        """CubiX's true pose (4, 4)."""
+        return T_world_body(self._w.data, self._w.index.cubix_body_id)
+
+    def p_world_drone(self, i: int) -> NDArray[np.float64]:
+        """Drone ``i``'s true body position (3,) [m; world]."""
+        return self._w.data.xpos[self._w.index.drone_body_ids[i]].copy()
+
+    def yaw_world_drone(self, i: int) -> float:
+        """Drone ``i``'s true yaw [rad; world]."""
+        R = self._w.data.xmat[self._w.index.drone_body_ids[i]].reshape(3, 3)
+        return math.atan2(R[1, 0], R[0, 0])
+
+    def T_world_camera(self) -> NDArray[np.float64]:
+        """The D455's true optical-frame pose (4, 4)."""
+        return T_world_camera_optical(self._w.model, self._w.data, self._w.index.camera_id)
+
+    def wire_nodes(self, i: int) -> NDArray[np.float64]:
+        """Wire ``i``'s node polyline (N, 3) [m; world]."""
+        return self._w.wires[i].nodes_world
+
+    def wire_tension_n(self, i: int) -> float:
+        """Wire ``i``'s true tension at the winch [N]."""
+        return float(self._w.wires[i].tension_at_exit_n)
+
+
+class SimWorld:
+    """One simulated scene. See the module docstring for what the stack may touch."""
+
+    def __init__(self, scenario: Scenario | str | Path, seed: int = 0, config: SimWorldConfig | None = None,
+                 *, camera_rate_hz: float | None = None, width: int | None = None, height: int | None = None) -> None:
+        self.config = config or SimWorldConfig()
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario, seed)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed + 7919)
+        self.model, self.index = build_model(self.scenario)
+        self.data = make_data(self.model, self.index)
+        self.dt = float(self.model.opt.timestep)
+        self.t = 0.0
+        self._step_count = 0
+        cam = self.scenario.sensors.camera
+        self.camera = D455Camera(
+            self.model, self.index.camera_name, width=width or cam.width_px, height=height or cam.height_px,
+            rate_hz=camera_rate_hz or cam.rate_hz, noise=cam.depth, seed=int(self.rng.integers(2**31)),
+        )
+        if self.config.render_wires:
+            self.camera.scene_hook = self._draw_wires
+        vo = self.scenario.sensors.drone_vo
+        tello = TelloParams(
+            body_mass_kg=self.scenario.drones.mass_kg - 0.005, anchor_mass_kg=0.005,
+            vo_velocity_noise_mps=vo.velocity_sigma_mps, vo_drift_mps_per_sqrt_s=vo.drift_position_m_per_sqrt_s,
+            vo_yaw_noise_rad=math.radians(vo.yaw_sigma_deg), vo_yaw_drift_rad_per_sqrt_s=math.radians(vo.drift_yaw_deg_per_sqrt_s),
+        )
+        self.drones = [TelloDrone(self.model, self.data, self.model.body(b).name, tello, np.random.default_rng(int(self.rng.integers(2**31))))
+                       for b in self.index.drone_body_ids]
+        mujoco.mj_forward(self.model, self.data)
+        self.obstacles = _obstacles_from_model(self.model, self.data)
+        self.exit_names = self._assign_exits()
+        self.winches: list[Winch] = []
+        self.wires: list[Wire] = []
+        for i, exit_name in enumerate(self.exit_names):
+            pe = self._p_exit(i)
+            pa = self._p_anchor(i)
+            L = float(np.linalg.norm(pa - pe)) + self.config.initial_slack_m
+            n = max(3, int(math.ceil(L / self.config.wire_segment_m)) + 1)
+            self.winches.append(Winch(WinchParams(), paid_out_m=L))
+            self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L, obstacles=self.obstacles))
+        self._t265_drift = np.zeros(3)
+        self._t265_yaw_drift = 0.0
+        self.truth = SimTruth(self)
+
+    # -------------------------------------------------------------------------------- set-up
+    def _assign_exits(self) -> list[str]:
+        """Each drone's wire leaves from the top winch exit nearest its helipad."""
+        names = []
+        used: set[str] = set()
+        for i, _b in enumerate(self.index.drone_body_ids):
+            pa = self._p_anchor(i)
+            cands = [(float(np.linalg.norm(T_world_site(self.data, sid)[:3, 3] - pa)), n)
+                     for n, sid in self.index.winch_exit_site_ids.items() if n.startswith("exit_top") and n not in used]
+            name = min(cands)[1]
+            used.add(name)
+            names.append(name)
+        return names
+
+    def _p_exit(self, i: int) -> NDArray[np.float64]:
+        return self.data.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
+
+    def _p_anchor(self, i: int) -> NDArray[np.float64]:
+        return self.data.site_xpos[self.index.anchor_site_ids[i]].copy()
+
+    # -------------------------------------------------------------------------------- stepping
+    def step(self) -> None:
+        """Advance one physics step (``self.dt``)."""
+        m, d = self.model, self.data
+        for drone in self.drones:
+            drone.step(self.dt)
+        d.qfrc_applied[:] = 0.0
+        for i, wire in enumerate(self.wires):
+            mujoco.mj_applyFT(m, d, wire.force_on_anchor_world, np.zeros(3), self._p_anchor(i),
+                              int(self.index.drone_body_ids[i]), d.qfrc_applied)
+            mujoco.mj_applyFT(m, d, wire.force_on_exit_world, np.zeros(3), self._p_exit(i),
+                              int(self.index.cubix_body_id), d.qfrc_applied)
+        mujoco.mj_step(m, d)
+        self._step_count += 1
+        self.t += self.dt
+        if self._step_count % self.config.wire_every == 0:
+            h = self.dt * self.config.wire_every
+            for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
+                L = winch.update(h, wire.tension_at_exit_n)
+                wire.step(h, self._p_exit(i), self._p_anchor(i), paid_out_m=L)
+        self._t265_step(self.dt)
+
+    def advance(self, duration_s: float) -> None:
+        """Advance by ``duration_s`` [s] of simulated time."""
+        n = int(round(duration_s / self.dt))
+        for _ in range(n):
+            self.step()
+
+    # -------------------------------------------------------------------------------- sensors
+    def _t265_step(self, dt: float) -> None:
+        t265 = self.scenario.sensors.t265
+        self._t265_drift += self.rng.normal(0.0, t265.drift_position_m_per_sqrt_s * math.sqrt(dt), 3)
+        self._t265_yaw_drift += float(self.rng.normal(0.0, math.radians(t265.drift_yaw_deg_per_sqrt_s) * math.sqrt(dt)))
+
+    def cubix_pose_t265(self) -> NDArray[np.float64]:
+        """CubiX's pose ``T_world_cubix`` (4, 4) as its V-SLAM camera reports it: truth + slow drift + noise."""
+        t265 = self.scenario.sensors.t265
+        T = self.truth.T_world_cubix()
+        noise = Rotation.from_rotvec(self.rng.normal(0.0, math.radians(t265.rotation_sigma_deg), 3))
+        R = noise * Rotation.from_rotvec([0.0, 0.0, self._t265_yaw_drift]) * Rotation.from_matrix(T[:3, :3])
+        p = T[:3, 3] + self._t265_drift + self.rng.normal(0.0, t265.position_sigma_m, 3)
+        return make_transform(R, p)
+
+    def camera_frame(self) -> RgbdFrame | None:
+        """The next D455 frame if one is due at the current time, else None.
+
+        The frame's ``T_world_camera`` is CubiX's T265 pose composed with the head's kinematics (what the
+        robot itself knows), not the renderer's truth.
+        """
+        if not self.camera.due(self.t):
+            return None
+        frame = self.camera.maybe_render(self.data)
+        if frame is None:
+            return None
+        T_cubix_camera = invert_transform(self.truth.T_world_cubix()) @ frame.T_world_camera
+        T_est = self.cubix_pose_t265() @ T_cubix_camera
+        return RgbdFrame(rgb=frame.rgb, depth_m=frame.depth_m, timestamp_s=frame.timestamp_s,
+                         T_world_camera=T_est, intrinsics=frame.intrinsics)
+
+    def drone_odometry(self, i: int) -> OdomMessage:
+        """Drone ``i``'s visual odometry [its odom frame]."""
+        p, v, yaw = self.drones[i].odometry()
+        return OdomMessage(np.asarray(p, float), np.asarray(v, float), float(yaw), self.t)
+
+    def winch_reading(self, i: int) -> WinchReading:
+        """Winch ``i`` (drone ``i``'s wire): paid-out length and tension."""
+        w = self.winches[i]
+        return WinchReading(float(w.paid_out_m), float(w.tension_n), bool(w.stalled))
+
+    # -------------------------------------------------------------------------------- commands
+    def takeoff(self, i: int) -> bool:
+        """Release drone ``i`` from its helipad and start its take-off. False if the drone refuses."""
+        ok = self.drones[i].takeoff()
+        if ok:
+            self.data.eq_active[self.index.dock_eq_ids[i]] = 0
+        return ok
+
+    def land(self, i: int) -> bool:
+        """Drone ``i`` lands where it is."""
+        return self.drones[i].land()
+
+    def rc(self, i: int, a: int, b: int, c: int, d: int) -> None:
+        """Tello rc to drone ``i`` (a right, b forward, c up, d clockwise; each -100..100)."""
+        self.drones[i].rc(a, b, c, d)
+
+    def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
+        """Command the camera head [rad] (tilt positive = looking up)."""
+        set_pan_tilt(self.data, self.index, pan_rad, tilt_rad)
+
+    def set_helipads(self, unfolded: bool) -> None:
+        """Fold out (True) or fold in (False) all helipads."""
+        set_helipads(self.data, self.index, unfolded)
+
+    def winch_command(self, i: int, length_m: float, speed_mps: float | None = None) -> None:
+        """Winch ``i``: go to a paid-out length [m] at ≤ ``speed_mps`` [m/s]."""
+        self.winches[i].command_length(length_m, speed_mps)
+
+    def winch_hold(self, i: int) -> None:
+        """Winch ``i`` holds its length."""
+        self.winches[i].hold()
+
+    def safe_stop(self) -> None:
+        """Leave the world safe: every flying drone lands, every winch holds."""
+        for i, drone in enumerate(self.drones):
+            if drone.mode in ("flying", "taking_off"):
+                drone.land()
+            self.winches[i].hold()
+
+    def close(self) -> None:
+        """Release the renderer."""
+        self.camera.close()
+
+    # -------------------------------------------------------------------------------- rendering
+    def _draw_wires(self, scene: mujoco.MjvScene) -> None:
+        r = self.config.wire_render_radius_m
+        for wire in self.wires:
+            x = wire.nodes_world
+            for k in range(len(x) - 1):
+                if scene.ngeom >= scene.maxgeom:
+                    return
+                g = scene.geoms[scene.ngeom]
+                mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9),
+                                    np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32))
+                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, r, x[k], x[k + 1])
+                scene.ngeom += 1

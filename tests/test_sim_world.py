@@ -1,0 +1,55 @@
+"""SimWorld integration: the stack-facing sensors and commands of a MuJoCo scene, against its truth."""
+
+import numpy as np
+import pytest
+
+from flyanchor.frames import invert_transform
+from flyanchor.sim.world import SimWorld, SimWorldConfig
+
+
+@pytest.fixture(scope="module")
+def world() -> SimWorld:
+    w = SimWorld("cliff", seed=2, config=SimWorldConfig(wire_every=2), width=424, height=240)
+    yield w
+    w.close()
+
+
+def test_sensors_are_noisy_views_of_the_truth(world: SimWorld) -> None:
+    world.advance(0.2)
+    T_est = world.cubix_pose_t265()
+    T_true = world.truth.T_world_cubix()
+    assert np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) < 0.03
+    assert not np.allclose(T_est, T_true)  # the stack never gets the exact pose
+    frame = None
+    for _ in range(100):
+        world.step()
+        frame = world.camera_frame()
+        if frame is not None:
+            break
+    assert frame is not None and frame.rgb.shape == (240, 424, 3) and frame.depth_m.shape == (240, 424)
+    valid = frame.depth_m[frame.depth_m > 0]
+    assert valid.size > 1000 and valid.min() >= 0.4 and valid.max() <= 6.0
+    dT = invert_transform(world.truth.T_world_camera()) @ frame.T_world_camera
+    assert np.linalg.norm(dT[:3, 3]) < 0.03  # camera pose built on the T265 estimate, close to truth
+
+
+def test_take_off_releases_the_dock_and_the_wire_holds_the_drone_back(world: SimWorld) -> None:
+    paid = 0.7
+    world.winch_command(0, paid)
+    world.set_helipads(True)
+    world.advance(1.0)
+    assert world.takeoff(0)
+    p0 = world.truth.p_world_drone(0)
+    max_dist, max_z = 0.0, -np.inf
+    for _ in range(int(4.0 / world.dt)):
+        world.step()
+        d = float(np.linalg.norm(world.data.site_xpos[world.index.anchor_site_ids[0]] - world._p_exit(0)))
+        max_dist = max(max_dist, d)
+        max_z = max(max_z, float(world.truth.p_world_drone(0)[2]))
+    assert max_z > p0[2] + 0.1  # it flew
+    assert max_z < p0[2] + 0.9 - 0.1  # but not to its take-off height: the wire held it back
+    assert max_dist <= world.winch_reading(0).paid_out_m * 1.02 + 0.02  # never past the paid-out wire
+    odom = world.drone_odometry(0)
+    assert odom.p_odom.shape == (3,) and np.isfinite(odom.yaw_odom)
+    world.safe_stop()
+    assert world.drones[0].mode in ("landing", "landed")
