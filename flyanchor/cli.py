@@ -177,6 +177,18 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("config-check", help="validate a stack config YAML")
     k.add_argument("file")
     k.set_defaults(func=cmd_config_check)
+    # Rooms with their own sub-commands register them here: each module has
+    # ``register(subparsers)`` adding parsers whose ``func(args, console) -> int``.
+    import importlib
+
+    for module_name in ("flyanchor.detector.cli", "flyanchor.hardware.cli"):
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name is not None and module_name.startswith(exc.name):
+                continue  # that room is not installed in this checkout
+            raise
+        module.register(sub)
     return p
 
 
