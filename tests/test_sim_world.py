@@ -53,3 +53,35 @@ def test_take_off_releases_the_dock_and_the_wire_holds_the_drone_back(world: Sim
     assert odom.p_odom.shape == (3,) and np.isfinite(odom.yaw_odom)
     world.safe_stop()
     assert world.drones[0].mode in ("landing", "landed")
+
+
+def test_djitellopy_flies_a_simulated_drone_over_udp() -> None:
+    import threading
+
+    from djitellopy import Tello
+
+    from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
+
+    prepare_djitellopy_loopback()
+    w = SimWorld("cliff", seed=4, config=SimWorldConfig(), width=212, height=120)
+    stop = threading.Event()
+    try:
+        (host,) = w.serve_udp(first_host=40)
+        w.winch_command(0, 2.5)
+        w.set_helipads(True)
+        w.advance(1.0)
+        z0 = float(w.truth.p_world_drone(0)[2])
+        stepper = threading.Thread(target=w.run_realtime, args=(60.0,), kwargs={"stop": stop.is_set}, daemon=True)
+        stepper.start()
+        tello = Tello(host=host)
+        tello.connect()
+        assert 0 < tello.get_battery() <= 100
+        tello.takeoff()
+        assert w.drones[0].mode == "flying"
+        assert float(w.truth.p_world_drone(0)[2]) > z0 + 0.5  # it really climbed, undocked from the pad
+        tello.send_rc_control(0, 0, 0, 0)
+        tello.land()
+        assert w.drones[0].mode in ("landed", "landing")
+    finally:
+        stop.set()
+        w.close()

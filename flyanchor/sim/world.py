@@ -26,6 +26,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -185,6 +186,8 @@ class SimWorld:
             n = max(3, int(math.ceil(L / self.config.wire_segment_m)) + 1)
             self.winches.append(Winch(WinchParams(), paid_out_m=L))
             self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L, obstacles=self.obstacles))
+        self._docked = [True] * len(self.drones)
+        self.servers: list = []
         self._t265_drift = np.zeros(3)
         self._t265_yaw_drift = 0.0
         self.truth = SimTruth(self)
@@ -213,7 +216,12 @@ class SimWorld:
     def step(self) -> None:
         """Advance one physics step (``self.dt``)."""
         m, d = self.model, self.data
-        for drone in self.drones:
+        for i, drone in enumerate(self.drones):
+            if self._docked[i] and drone.mode != "landed":
+                # The drone's take-off (from the stack or from the SDK emulator's thread) releases the dock
+                # here, in the stepping thread, so MjData is never written concurrently.
+                d.eq_active[self.index.dock_eq_ids[i]] = 0
+                self._docked[i] = False
             drone.step(self.dt)
         d.qfrc_applied[:] = 0.0
         for i, wire in enumerate(self.wires):
@@ -281,10 +289,7 @@ class SimWorld:
     # -------------------------------------------------------------------------------- commands
     def takeoff(self, i: int) -> bool:
         """Release drone ``i`` from its helipad and start its take-off. False if the drone refuses."""
-        ok = self.drones[i].takeoff()
-        if ok:
-            self.data.eq_active[self.index.dock_eq_ids[i]] = 0
-        return ok
+        return self.drones[i].takeoff()
 
     def land(self, i: int) -> bool:
         """Drone ``i`` lands where it is."""
@@ -317,8 +322,45 @@ class SimWorld:
                 drone.land()
             self.winches[i].hold()
 
+    def serve_udp(self, first_host: int = 2, state_rate_hz: float = 10.0) -> list[str]:
+        """Serve each drone as a Tello SDK 2.0 endpoint at ``127.0.0.<first_host + i>:8889`` (loopback
+        only); its take-off/landing timing follows simulated time. Returns the addresses.
+
+        The world must then be stepped by one thread (e.g. :meth:`run_realtime`); the servers only call
+        the drones' thread-safe command methods. In the same process as DJITelloPy, call
+        :func:`flyanchor.sim.tello_sdk.prepare_djitellopy_loopback` before the first ``Tello(...)``.
+        """
+        from flyanchor.sim.tello_sdk import TelloSdkServer
+
+        if self.servers:
+            raise ValueError(f"serve_udp was already called: serving {[s.host for s in self.servers]}")
+        for i, drone in enumerate(self.drones):
+            host = f"127.0.0.{first_host + i}"
+            self.servers.append(TelloSdkServer(drone, host=host, state_rate_hz=state_rate_hz, clock=lambda: self.t))
+        return [s.host for s in self.servers]
+
+    def run_realtime(self, duration_s: float, speed: float = 1.0, stop: Callable[[], bool] | None = None) -> float:
+        """Step for ``duration_s`` [s] of simulated time, paced to ``speed`` × wall clock where the
+        machine keeps up (it never skips physics). Returns the achieved real-time factor."""
+        import time as _time
+
+        t_sim0, t_wall0 = self.t, _time.perf_counter()
+        n = int(round(duration_s / self.dt))
+        for _ in range(n):
+            if stop is not None and stop():
+                break
+            self.step()
+            ahead = (self.t - t_sim0) / speed - (_time.perf_counter() - t_wall0)
+            if ahead > 0.002:
+                _time.sleep(ahead)
+        wall = _time.perf_counter() - t_wall0
+        return (self.t - t_sim0) / wall if wall > 0 else float("inf")
+
     def close(self) -> None:
-        """Release the renderer."""
+        """Stop the UDP servers and release the renderer."""
+        for server in self.servers:
+            server.close()
+        self.servers = []
         self.camera.close()
 
     # -------------------------------------------------------------------------------- rendering
