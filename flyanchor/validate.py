@@ -103,3 +103,20 @@ def check_quaternion(name: str, value: Any) -> NDArray[np.float64]:
     if abs(norm - 1.0) > 1e-6:
         raise ValueError(f"{name} must be a unit quaternion (x, y, z, w), got norm {norm:.6g}: {_short(arr)}")
     return arr
+
+
+_F64 = np.dtype(np.float64)
+
+
+def vector3_as_floats(name: str, value: Any) -> tuple[float, float, float]:
+    """``check_vector(name, value, 3)`` as three Python floats, for hot loops.
+
+    Fast path for finite float64 arrays of shape (3,); anything else (lists, other dtypes, a
+    non-finite entry) goes through :func:`check_vector`, so the errors are the same.
+    """
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
+        a, b, c = value.tolist()
+        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+            return a, b, c
+    a, b, c = check_vector(name, value, 3).tolist()
+    return a, b, c

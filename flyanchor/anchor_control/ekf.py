@@ -67,7 +67,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import wrap_angle, yaw_matrix, yaw_matrix_derivative, yaw_of_rotation
-from flyanchor.validate import check_covariance, check_points, check_positive, check_transform, check_vector
+from flyanchor.validate import check_covariance, check_points, check_positive, check_transform, check_vector, vector3_as_floats
 
 __all__ = [
     "AnchorEkfConfig",
@@ -211,7 +211,7 @@ def yaw_world(x: ArrayLike) -> float:
     return float(wrap_angle(-float(x[ITHETA]) - float(x[IPHI])))
 
 
-def _check_finite_vec3(name: str, value: ArrayLike) -> NDArray[np.float64]:
+def _check_finitevector3_as_floats(name: str, value: ArrayLike) -> NDArray[np.float64]:
     """Fast path of :func:`check_vector` for (3,) inputs in the hot loop (same errors)."""
     a = np.asarray(value, dtype=np.float64)
     if a.shape == (3,) and math.isfinite(float(a @ a)):
@@ -219,19 +219,9 @@ def _check_finite_vec3(name: str, value: ArrayLike) -> NDArray[np.float64]:
     return check_vector(name, value, 3)
 
 
-_F64 = np.dtype(np.float64)
 _TWO_PI = 2.0 * math.pi
 
 
-def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
-    """``check_vector(name, value, 3)`` as three Python floats, with a fast path for float64 (3,) arrays
-    (same errors: anything else, or a non-finite entry, goes through :func:`check_vector`)."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
-        a, b, c = value.tolist()
-        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
-            return a, b, c
-    a, b, c = check_vector(name, value, 3).tolist()
-    return a, b, c
 
 
 def _solve_spd(S: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -378,7 +368,7 @@ class AnchorEkf:
     def gate_distance(self, p_world: ArrayLike) -> float:
         """Gate distance [m] of a camera detection (3,) [m; world]: to the init z axis before
         initialisation, to the estimate afterwards."""
-        p = _check_finite_vec3("camera_p_world", p_world)
+        p = _check_finitevector3_as_floats("camera_p_world", p_world)
         return self._gate_distance(p)
 
     def _gate_distance(self, p: NDArray[np.float64]) -> float:
@@ -477,7 +467,7 @@ class AnchorEkf:
         The camera detection is dropped when it fails the gate (``gate=False`` skips the check).
         Returns what was done: "init", "camera", "odom", "both" or "none".
         """
-        cam = None if camera_p_world is None else _vec3("camera_p_world", camera_p_world)
+        cam = None if camera_p_world is None else vector3_as_floats("camera_p_world", camera_p_world)
         od = None if odom is None else self._check_odom(odom)
         xl = self._x.tolist()
         if cam is not None and gate:
@@ -515,8 +505,8 @@ class AnchorEkf:
     def _check_odom(odom: OdometryLike) -> tuple[float, float, float, float, float, float, float]:
         """``(p_odom (3), v_odom (3), yaw_odom)`` as floats, validated."""
         try:
-            p0, p1, p2 = _vec3("odom.p_odom", odom.p_odom)
-            v0, v1, v2 = _vec3("odom.v_odom", odom.v_odom)
+            p0, p1, p2 = vector3_as_floats("odom.p_odom", odom.p_odom)
+            v0, v1, v2 = vector3_as_floats("odom.v_odom", odom.v_odom)
             yaw = odom.yaw_odom
         except AttributeError:
             raise ValueError(f"odom must carry p_odom, v_odom and yaw_odom, got {odom!r}") from None

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from flyanchor.frames import yaw_matrix
-from flyanchor.validate import check_positive, check_vector
+from flyanchor.validate import check_positive, check_vector, vector3_as_floats
 
 #: Largest Tello rc magnitude.
 RC_MAX = 100
@@ -139,19 +139,9 @@ def world_to_body_velocity(v_world_mps: ArrayLike, yaw_world_rad: float) -> NDAr
     return yaw_matrix(float(yaw_world_rad)).T @ check_vector("v_world_mps", v_world_mps, 3)
 
 
-_F64 = np.dtype(np.float64)
 _TWO_PI = 2.0 * math.pi
 
 
-def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
-    """``check_vector(name, value, 3)`` as three Python floats, with a fast path for float64 (3,) arrays
-    (same errors: anything else, or a non-finite entry, goes through :func:`check_vector`)."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
-        a, b, c = value.tolist()
-        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
-            return a, b, c
-    a, b, c = check_vector(name, value, 3).tolist()
-    return a, b, c
 
 
 class AnchorPid:
@@ -212,9 +202,9 @@ class AnchorPid:
         [m; world]: waypoint; yaw_world_rad [rad]: fused yaw; dt_s [s]: time since the last step;
         yaw_world_ref_rad [rad]: yaw to hold, or None for no yaw command.
         """
-        p0, p1, p2 = _vec3("p_world", p_world)
-        v0, v1, v2 = _vec3("v_world", v_world)
-        r0, r1, r2 = _vec3("p_world_ref", p_world_ref)
+        p0, p1, p2 = vector3_as_floats("p_world", p_world)
+        v0, v1, v2 = vector3_as_floats("v_world", v_world)
+        r0, r1, r2 = vector3_as_floats("p_world_ref", p_world_ref)
         yaw = float(yaw_world_rad)
         if not math.isfinite(yaw):
             raise ValueError(f"yaw_world_rad must be finite, got {yaw_world_rad!r}")

@@ -12,20 +12,10 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flyanchor.validate import check_points, check_positive, check_vector
-
-_F64 = np.dtype(np.float64)
+from flyanchor.validate import check_points, check_positive, check_vector, vector3_as_floats
 
 
-def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
-    """``check_vector(name, value, 3)`` as three Python floats, with a fast path for float64 (3,) arrays
-    (same errors: anything else, or a non-finite entry, goes through :func:`check_vector`)."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == _F64:
-        a, b, c = value.tolist()
-        if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
-            return a, b, c
-    a, b, c = check_vector(name, value, 3).tolist()
-    return a, b, c
+
 
 
 class WaypointSequencer:
@@ -85,7 +75,7 @@ class WaypointSequencer:
     def is_reached(self, p_world: ArrayLike, v_world: ArrayLike | None = None) -> bool:
         """Whether the current waypoint counts as reached from ``p_world`` (3,) [m; world] and
         ``v_world`` (3,) [m/s; world]; the velocity is required when a speed threshold is set."""
-        p0, p1, p2 = _vec3("p_world", p_world)
+        p0, p1, p2 = vector3_as_floats("p_world", p_world)
         w0, w1, w2 = self._path_floats[self._index]
         d0, d1, d2 = p0 - w0, p1 - w1, p2 - w2
         if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > self._reach_radius_m:  # ‖p − waypoint‖
@@ -94,7 +84,7 @@ class WaypointSequencer:
             return True
         if v_world is None:
             raise ValueError("v_world is required when max_reach_speed_mps is set, got None")
-        v0, v1, v2 = _vec3("v_world", v_world)
+        v0, v1, v2 = vector3_as_floats("v_world", v_world)
         return math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) <= self._max_reach_speed_mps
 
     def update(self, p_world: ArrayLike, v_world: ArrayLike | None = None) -> NDArray[np.float64]:
