@@ -82,6 +82,7 @@ def test_djitellopy_flies_a_simulated_drone_over_udp() -> None:
         tello.send_rc_control(0, 0, 0, 0)
         tello.land()
         assert w.drones[0].mode in ("landed", "landing")
+        tello.end()  # while the emulator still answers (DJITelloPy's __del__ would try again later)
     finally:
         stop.set()
         w.close()
