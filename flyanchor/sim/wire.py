@@ -297,11 +297,6 @@ class Wire:
         self.force_on_exit_world = np.zeros(3)
         self.force_on_anchor_world = np.zeros(3)
         self.time_s = 0.0
-        self._capsules: list[Capsule] = []
-        self._cap_ab2: list[float] = []
-        self._touch_tol = 2e-4  # a node this close to a capsule at a substep's start is in contact [m]
-        self._sliding = np.zeros(n, dtype=bool)
-        self._in_contact = np.zeros(n, dtype=bool)
         self._update_masses()
 
     # ------------------------------------------------------------------ state
@@ -430,8 +425,6 @@ class Wire:
         L0 = self.paid_out_m
         L1 = L0 if paid_out_m is None else check_positive("paid_out_m", paid_out_m, allow_zero=True)
         pe0, pa0 = self._x[0].copy(), self._x[-1].copy()
-        self._capsules = [o for o in self.obstacles if isinstance(o, Capsule)]
-        self._cap_ab2 = [float((c.p1_world - c.p0_world) @ (c.p1_world - c.p0_world)) for c in self._capsules]
         ns = self.params.substeps
         h = h_out / ns
         self._last_h = h
@@ -473,176 +466,29 @@ class Wire:
             p[-1] = pa
         self._mu_prev = self._mu.copy()
         self._mu[:] = 0.0
-        ct = self._contacts_begin(p, x)
         for it in range(P.iterations):
-            self._solve_chain(p, h, ct.w, ct.slide, ct.normal)
-            self._contacts_update(p, h, ct)
-        res = self._solve_chain(p, h, ct.w, ct.slide, ct.normal)
-        extra = 0  # extra Newton steps only when the chain is far from converged (a wire snapping taut)
-        while res > 1e-4 * self.l_seg and extra < 8:
-            res = self._solve_chain(p, h, ct.w, ct.slide, ct.normal)
-            extra += 1
-        self._project_sliding(p, ct)
-        self._in_contact = ct.on
-        self._collide(p, x, friction=True)
-        if P.self_contact:
-            self._self_contact(p)
-        self._sliding = ct.slide & ct.on
+            res = self._solve_chain(p, h)
+            last = it == P.iterations - 1
+            if last:
+                # extra Newton steps only when the chain is far from converged (a wire snapping taut)
+                extra = 0
+                while res > 1e-4 * self.l_seg and extra < 8:
+                    res = self._solve_chain(p, h)
+                    extra += 1
+            self._collide(p, x, friction=last)
+            if P.self_contact and last:
+                self._self_contact(p)
         self._v = (p - x) / h
         self._x = p
 
-    # ------------------------------------------------------------------ contacts inside the solve
-    def _capsule_distance(self, q: NDArray[np.float64], idx: NDArray[np.intp] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """For points q (N, 3): (penetration (N,), outward normal (N, 3), capsule id (N,)) of the
-        deepest capsule (penetration = capsule radius + node radius - distance; -inf without capsules)."""
-        N = len(q)
-        rad = self._radius if idx is None else self._radius[idx]
-        best = np.full(N, -np.inf)
-        nrm = np.zeros((N, 3))
-        cid = np.full(N, -1)
-        for k, c in enumerate(self._capsules):
-            a, ab, ab2 = c.p0_world, c.p1_world - c.p0_world, self._cap_ab2[k]
-            t = np.clip((q - a) @ ab / ab2, 0.0, 1.0)
-            dv = q - (a + t[:, None] * ab)
-            dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
-            pen = c.radius_m + rad - dist
-            better = pen > best
-            if better.any():
-                best[better] = pen[better]
-                nrm[better] = self._normals(dv[better], dist[better], ab)
-                cid[better] = k
-        return best, nrm, cid
-
-    def _contacts_begin(self, p: NDArray[np.float64], x: NDArray[np.float64]) -> "_Contacts":
-        """Contact set of the substep: nodes penetrating a capsule at the prediction ``p`` or
-        touching one at the substep start ``x``. They start stuck (static friction) at their
-        anchor — the start position projected onto the surface — unless they slid in the last
-        substep."""
-        N = len(p)
-        ct = _Contacts(N, self._w)
-        ct.p_inertial = p.copy()
-        if not self._capsules:
-            return ct
-        pen_p, n_p, _ = self._capsule_distance(p)
-        pen_x, n_x, _ = self._capsule_distance(x)
-        cand = ((pen_p > 0.0) | (pen_x > -self._touch_tol)) & (self._w > 0)
-        if not cand.any():
-            return ct
-        idx = np.nonzero(cand)[0]
-        # anchor: the start position on the surface (a node that was not touching at the start:
-        # its prediction on the surface)
-        touching = pen_x[idx] > -self._touch_tol
-        anc = np.where(touching[:, None], x[idx] + pen_x[idx, None] * n_x[idx], p[idx] + pen_p[idx, None] * n_p[idx])
-        nrm = np.where(touching[:, None], n_x[idx], n_p[idx])
-        ct.on[idx] = True
-        ct.anchor[idx] = anc
-        ct.normal[idx] = nrm
-        prev = self._sliding if len(self._sliding) == N else np.zeros(N, dtype=bool)
-        ct.slide[idx] = prev[idx]
-        st = idx[~ct.slide[idx]]
-        ct.w[st] = 0.0
-        p[st] = anc[~ct.slide[idx]]
-        sl = idx[ct.slide[idx]]
-        self._project_sliding(p, ct, sl)
-        ct.p_pred = p.copy()
-        return ct
-
-    def _project_sliding(self, p, ct: "_Contacts", idx=None) -> None:
-        """Put sliding contact nodes onto their capsule's surface (they may only move along it)."""
-        if idx is None:
-            idx = np.nonzero(ct.on & ct.slide)[0]
-        if not len(idx):
-            return
-        pen, nrm, _ = self._capsule_distance(p[idx], idx)
-        p[idx] += pen[:, None] * nrm
-        ct.normal[idx] = nrm
-
-    def _contacts_update(self, p: NDArray[np.float64], h: float, ct: "_Contacts") -> None:
-        """After a chain solve: reactions of the contact nodes, Coulomb cone, stick/slip, new contacts."""
-        P = self.params
-        self._project_sliding(p, ct)
-        idx = np.nonzero(ct.on)[0]
-        if len(idx):
-            # chain force on each node from the multipliers of this substep
-            d = p[1:] - p[:-1]
-            ln = np.sqrt(np.einsum("ij,ij->i", d, d))
-            T = (np.maximum(self._mu, 0.0) / (h * h) / np.maximum(ln, 1e-12))[:, None] * d
-            F = np.zeros_like(p)
-            F[:-1] += T
-            F[1:] -= T
-            wd = self._w[idx]
-            # bar reaction = m (p - p_inertial)/h² - F (the inertial prediction has gravity in it)
-            R = (p[idx] - ct.p_inertial[idx]) / (wd[:, None] * h * h) - F[idx]
-            c = ct.normal[idx]
-            Nn = np.einsum("ij,ij->i", R, c)
-            Rt = R - Nn[:, None] * c
-            rt = np.linalg.norm(Rt, axis=1)
-            slide = ct.slide[idx]
-            # lift-off: the chain pulls the node away from the surface
-            off = Nn < 0.0
-            # stuck → sliding: outside the static cone
-            brk = ~slide & ~off & (rt > P.friction_static * Nn)
-            # sliding: friction opposes the tangential displacement (without friction) from the anchor
-            disp = p[idx] - ct.anchor[idx] - ct.fric_disp[idx]
-            disp -= np.einsum("ij,ij->i", disp, c)[:, None] * c
-            dl = np.linalg.norm(disp, axis=1)
-            fmax = P.friction_dynamic * np.maximum(Nn, 0.0) * wd * h * h
-            stick = slide & ~off & (dl <= fmax)
-            # apply
-            off_i, brk_i, stick_i = idx[off], idx[brk], idx[stick]
-            ct.on[off_i] = False
-            ct.slide[off_i] = False
-            ct.w[off_i] = self._w[off_i]
-            ct.slide[brk_i] = True
-            ct.w[brk_i] = self._w[brk_i]
-            ct.slide[stick_i] = False
-            ct.w[stick_i] = 0.0
-            p[stick_i] = ct.anchor[stick_i]
-            # friction offsets of the nodes that keep sliding (replace last iteration's)
-            sl = slide & ~off & ~stick
-            sli = idx[sl]
-            if len(sli):
-                dirn = disp[sl] / np.maximum(dl[sl], 1e-15)[:, None]
-                new = -fmax[sl, None] * dirn
-                p[sli] += new - ct.fric_disp[sli]
-                ct.fric_disp[sli] = new
-            ct.fric_disp[off_i] = 0.0
-            ct.fric_disp[stick_i] = 0.0
-        # new contacts: free nodes that the solve pushed into a capsule slide on it
-        free = ~ct.on & (self._w > 0)
-        if free.any():
-            fi = np.nonzero(free)[0]
-            pen, nrm, _ = self._capsule_distance(p[fi], fi)
-            m = pen > 0.0
-            if m.any():
-                ni = fi[m]
-                p[ni] += pen[m, None] * nrm[m]
-                ct.on[ni] = True
-                ct.slide[ni] = True
-                ct.normal[ni] = nrm[m]
-                ct.anchor[ni] = p[ni]
-
-    def _solve_chain(
-        self,
-        p: NDArray[np.float64],
-        h: float,
-        w: NDArray[np.float64] | None = None,
-        slide: NDArray[np.bool_] | None = None,
-        cn: NDArray[np.float64] | None = None,
-    ) -> float:
+    def _solve_chain(self, p: NDArray[np.float64], h: float) -> float:
         """One exact Newton step of all (active, unilateral) distance constraints.
 
         Active set: segments stretched now, or taut in the previous substep (warm start, so a
         hanging rope is solved as one piece), refined by a few passes that drop segments whose
         multiplier would push and add slack ones that the solve would stretch.
-
-        Contacts enter the same solve through per-node inverse-mass matrices (the system stays
-        tridiagonal): a node stuck on a primitive (static friction) has W = 0 (``w`` = 0); a node
-        sliding on it (``slide``) has W = w (I - c cᵀ) with ``cn`` (N, 3) its contact normal, so
-        it moves only in the tangent plane.
         """
-        if w is None:
-            w = self._w
+        w = self._w
         mu = self._mu
         d = p[1:] - p[:-1]
         ln = np.sqrt(np.einsum("ij,ij->i", d, d))
@@ -652,18 +498,9 @@ class Wire:
         if not active.any():
             return 0.0
         at = self._rest / (self.params.axial_stiffness_n * h * h)
-        nn = np.einsum("ij,ij->i", n[:-1], n[1:])
-        if slide is not None and slide.any():
-            sc = np.where(slide, 1.0, 0.0)
-            c0 = np.einsum("ij,ij->i", n, cn[:-1]) * sc[:-1]  # n_k · c_k (node k)
-            c1 = np.einsum("ij,ij->i", n, cn[1:]) * sc[1:]  # n_k · c_{k+1}
-            diag0 = w[:-1] * (1.0 - c0 * c0) + w[1:] * (1.0 - c1 * c1) + at
-            off0 = -w[1:-1] * (nn - c1[:-1] * c0[1:])
-        else:
-            slide = None
-            diag0 = w[:-1] + w[1:] + at
-            off0 = -w[1:-1] * nn
+        diag0 = w[:-1] + w[1:] + at
         rhs0 = C - at * mu
+        off0 = -w[1:-1] * np.einsum("ij,ij->i", n[:-1], n[1:])
         for _ in range(6):
             off = np.where(active[:-1] & active[1:], off0, 0.0)
             diag = np.where(active, diag0, 1.0)
@@ -690,11 +527,8 @@ class Wire:
         mu += dmu
         corr = n * dmu[:, None]
         D = np.zeros_like(p)
-        D[:-1] += corr
-        D[1:] -= corr
-        if slide is not None:
-            D -= (np.einsum("ij,ij->i", D, cn) * slide)[:, None] * cn
-        D *= w[:, None]
+        D[:-1] += w[:-1, None] * corr
+        D[1:] -= w[1:, None] * corr
         # Geometric stiffness (Jacobi): a taut wire resists sideways node motion with stiffness
         # μ/l from each neighbouring segment; without it the simultaneous (Jacobi-like) Newton
         # update amplifies zig-zag modes once T h² / (m l) ≳ 1. Scale the transverse part of each
@@ -755,8 +589,7 @@ class Wire:
         dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
         self._near_mask[near[dist < R + self.params.self_contact_margin_m]] = True
         pen = R + self._radius[near] - dist
-        ins = self._in_contact if len(self._in_contact) == len(p) else np.zeros(len(p), dtype=bool)
-        m = (pen > 0.0) & dyn[near] & ~ins[near]
+        m = (pen > 0.0) & dyn[near]
         if m.any():
             hit = near[m]
             nrm = self._normals(dv[m], dist[m], ab)
@@ -767,7 +600,7 @@ class Wire:
         # endpoints must then lie within R + segment length of the axis
         close = np.zeros(len(p), dtype=bool)
         close[near[dist < R + seg_max + r_max]] = True
-        si = np.nonzero(close[:-1] & close[1:] & ~(ins[:-1] & ins[1:]))[0]
+        si = np.nonzero(close[:-1] & close[1:])[0]
         if not len(si):
             return
         p0, p1 = p[si], p[si + 1]
@@ -937,22 +770,6 @@ class Wire:
             np.add.at(cnt, idx, 1.0)
         sel = cnt > 0
         p[sel] += acc[sel] / cnt[sel, None]
-
-
-class _Contacts:
-    """Per-substep contact state of the nodes against capsules (inside the chain solve)."""
-
-    __slots__ = ("on", "slide", "w", "normal", "anchor", "fric_disp", "p_inertial", "p_pred")
-
-    def __init__(self, n: int, w: NDArray[np.float64]) -> None:
-        self.on = np.zeros(n, dtype=bool)
-        self.slide = np.zeros(n, dtype=bool)
-        self.w = w.copy()
-        self.normal = np.zeros((n, 3))
-        self.anchor = np.zeros((n, 3))
-        self.fric_disp = np.zeros((n, 3))
-        self.p_inertial = np.zeros((n, 3))
-        self.p_pred = np.zeros((n, 3))
 
 
 def _sagging_polyline(pe: NDArray[np.float64], pa: NDArray[np.float64], L: float, n: int) -> NDArray[np.float64]:
