@@ -123,6 +123,11 @@ def test_benchmark_smoke() -> None:
     assert {"perception_ms_median", "perception_ms_p90", "open3d_ms_median", "ratio_vs_open3d", "open3d_version"} <= res.keys()
     assert res["n_targets_ok"] == 4 and res["n_anchors_ok"] == 4
     assert res["perception_ms_median"] > 0
+    assert res["threaded_results_identical"] is True
+    keys = {"perception_1thread_ms_median", "perception_2thread_ms_median", "open3d_threads", "open3d_1thread_ms_median",
+            "ratio_vs_open3d_same_threads", "parallel_capacity_2threads_before"}
+    assert keys <= res.keys()
+    assert res["open3d_threads"] is None or res["open3d_threads"] >= 1
     with pytest.raises(ValueError, match="repeats.*0"):
         run_perception_benchmark(repeats=0)
 

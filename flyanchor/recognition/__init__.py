@@ -9,7 +9,8 @@ Pure numpy / scipy cores (no I/O, no global state):
 * :mod:`.segment` — the shared per-box chain (all boxes of a call batched).
 * :mod:`.target_frame` — bar target frame (:class:`TargetObservation`, :class:`Rejected`).
 * :mod:`.anchor_observation` — flying-anchor position (:class:`AnchorObservation`).
-* :mod:`.pipeline` — :class:`RecognitionConfig`, :func:`recognise_targets`, :func:`recognise_anchors`.
+* :mod:`.pipeline` — :class:`RecognitionConfig`, :func:`recognise_targets`, :func:`recognise_anchors`,
+  :class:`Recogniser` (the same with a caller-owned 2-thread pool; identical results).
 """
 
 from flyanchor.recognition.anchor_observation import AnchorObservation, estimate_anchor_position
@@ -17,11 +18,11 @@ from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import box_to_points, depth_to_points, shrink_box
 from flyanchor.recognition.clustering import euclidean_cluster_labels, euclidean_clusters, nearest_cluster, voxel_downsample
 from flyanchor.recognition.detection import Detection, Detector
-from flyanchor.recognition.pipeline import RecognitionConfig, recognise_anchors, recognise_targets
+from flyanchor.recognition.pipeline import RecognitionConfig, Recogniser, recognise_anchors, recognise_targets
 from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
 
 __all__ = [
-    "AnchorObservation", "CameraIntrinsics", "Detection", "Detector", "RecognitionConfig", "Rejected",
+    "AnchorObservation", "CameraIntrinsics", "Detection", "Detector", "RecognitionConfig", "Recogniser", "Rejected",
     "TargetObservation", "box_to_points", "depth_to_points", "estimate_anchor_position", "estimate_target_frame",
     "euclidean_cluster_labels", "euclidean_clusters", "nearest_cluster", "recognise_anchors", "recognise_targets",
     "shrink_box", "voxel_downsample",

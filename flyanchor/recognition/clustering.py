@@ -150,8 +150,21 @@ def _euclidean_cluster_labels(pts: NDArray[np.float64], tol: float, lo: int, hi:
     n = pts.shape[0]
     if n == 0:
         return np.empty(0, dtype=np.intp), 0
-    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")  # rows (i, j) with i < j
-    roots = _component_roots(n, pairs[:, 0], pairs[:, 1])
+    pairs = neighbour_pairs(pts, tol)
+    return labels_from_pairs(n, pairs[:, 0], pairs[:, 1], lo, hi)
+
+
+def neighbour_pairs(pts: NDArray[np.float64], tol: float) -> NDArray[np.intp]:
+    """Rows (i, j), i < j, of all point pairs at distance ≤ ``tol`` (``cKDTree.query_pairs``; releases the GIL)."""
+    return cKDTree(pts).query_pairs(tol, output_type="ndarray")
+
+
+def labels_from_pairs(n: int, i: NDArray[np.intp], j: NDArray[np.intp], lo: int, hi: int) -> tuple[NDArray[np.intp], int]:
+    """Cluster labels (n,) and count from neighbour edges oriented ``i <= j`` (in any order), as in
+    :func:`euclidean_cluster_labels`. The partition (and hence the labels) does not depend on edge order."""
+    if n == 0:
+        return np.empty(0, dtype=np.intp), 0
+    roots = _component_roots(n, i, j)
     # Roots are the smallest index of each component: numbering them in increasing order gives
     # components ordered by their first point, and a stable sort on size keeps that as tie rule.
     is_root = roots == np.arange(n)

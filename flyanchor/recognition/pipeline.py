@@ -9,7 +9,8 @@ order: an observation or a :class:`.target_frame.Rejected` carrying the reason.
 
 from __future__ import annotations
 
-from typing import Literal, Sequence
+from concurrent.futures import Executor, ThreadPoolExecutor
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -19,7 +20,7 @@ from flyanchor.recognition.anchor_observation import AnchorObservation, _estimat
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import check_depth_image
 from flyanchor.recognition.detection import Detection, check_box
-from flyanchor.recognition.segment import BoxSegment, segment_boxes
+from flyanchor.recognition.segment import BoxSegment, start_segment_boxes
 from flyanchor.recognition.target_frame import UP_WORLD_UNIT, Rejected, TargetObservation, _estimate_target_frame
 from flyanchor.validate import check_positive, check_transform
 
@@ -58,6 +59,11 @@ class RecognitionConfig(BaseModel):
 
 _DEFAULT_CONFIG = RecognitionConfig()
 
+#: Threads of the recogniser the stack / benchmark uses by default (1: the plain single-threaded
+#: functions; 2: a :class:`Recogniser` with its own 1-worker pool). Chosen by measurement, see
+#: :mod:`flyanchor.bench_perception`.
+DEFAULT_RECOGNISER_THREADS = 1
+
 
 def _as_detections(boxes: Sequence[Detection] | ArrayLike, labels: Sequence[str] | None, default_label: str) -> list[Detection]:
     if isinstance(boxes, Sequence) and len(boxes) > 0 and all(isinstance(b, Detection) for b in boxes):
@@ -91,13 +97,16 @@ def target_shrink(box_xyxy: Sequence[float], cfg: RecognitionConfig) -> tuple[fl
     return (cfg.shrink_ratio, short) if wide else (short, cfg.shrink_ratio)
 
 
-def _segment(arr: NDArray, intrinsics: CameraIntrinsics, dets: list[Detection], T: NDArray[np.float64],
-             shrinks: list[float | tuple[float, float]], cfg: RecognitionConfig, scale: float | None) -> list[BoxSegment]:
-    return segment_boxes(
+def _start_segment(arr: NDArray, intrinsics: CameraIntrinsics, dets: list[Detection], T: NDArray[np.float64],
+                   shrinks: list[float | tuple[float, float]], cfg: RecognitionConfig, scale: float | None,
+                   executor: Executor | None = None, offload_whole: bool = False,
+                   split: bool = True) -> Callable[[], list[BoxSegment]]:
+    return start_segment_boxes(
         arr, intrinsics, [np.asarray(d.box_xyxy) for d in dets], T, shrink_ratios=shrinks,
         voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
         min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
         min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, depth_scale=scale, nearest_mode=cfg.nearest_mode,
+        executor=executor, offload_whole=offload_whole, split=split,
     )
 
 
@@ -110,18 +119,36 @@ def recognise_targets(
     *,
     labels: Sequence[str] | None = None,
     depth_scale: float | None = None,
+    executor: Executor | None = None,
 ) -> list[TargetObservation | Rejected]:
     """Target frames [world] of bar / branch boxes. One result per box, in order.
 
     ``depth`` (H, W): float [m] or integer raw units × ``depth_scale`` [m per unit]. ``boxes``: a list of
     :class:`Detection` or an (M, 4) array of (x1, y1, x2, y2) [px; pixel-edge] with optional ``labels``.
-    ``T_world_camera`` (4, 4): camera optical frame → world at the depth timestamp.
+    ``T_world_camera`` (4, 4): camera optical frame → world at the depth timestamp. ``executor``
+    (optional, caller-owned): lets :func:`.segment.segment_boxes` split its k-d tree work in two
+    threads (identical results); without it everything runs in the calling thread.
     """
+    return _start_targets(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale, executor)()
+
+
+def _start_targets(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
+                   T_world_camera: ArrayLike, config: RecognitionConfig, labels: Sequence[str] | None,
+                   depth_scale: float | None, executor: Executor | None, offload_whole: bool = False,
+                   split: bool = True) -> Callable[[], list[TargetObservation | Rejected]]:
+    """:func:`recognise_targets` in two steps: validation, cloud and voxel grid now (k-d tree work handed to
+    ``executor``), the rest in the returned ``finish()``."""
     arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
     dets = _as_detections(boxes, labels, "target")
+    finish_segments = _start_segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets],
+                                     config, scale, executor, offload_whole, split)
+    return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config)
+
+
+def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsics: CameraIntrinsics,
+                    T: NDArray[np.float64], config: RecognitionConfig) -> list[TargetObservation | Rejected]:
     p_camera = T[:3, 3]
     out: list[TargetObservation | Rejected] = []
-    segments = _segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets], config, scale)
     margin = config.border_margin_px
     for det, seg in zip(dets, segments):
         x1, y1, x2, y2 = det.box_xyxy
@@ -154,13 +181,15 @@ def recognise_anchors(
     *,
     labels: Sequence[str] | None = None,
     depth_scale: float | None = None,
+    executor: Executor | None = None,
 ) -> list[AnchorObservation | Rejected]:
     """Flying-anchor positions [m; world] of drone boxes (same arguments as :func:`recognise_targets`)."""
     arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
     dets = _as_detections(boxes, labels, "anchor")
     p_camera = T[:3, 3]
     out: list[AnchorObservation | Rejected] = []
-    segments = _segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale)
+    segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
+                              executor)()
     for det, seg in zip(dets, segments):
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
@@ -171,3 +200,63 @@ def recognise_anchors(
             )
         )
     return out
+
+
+class Recogniser:
+    """Both recognisers with a caller-owned 2-thread pool (no global state).
+
+    ``Recogniser(config, threads=2)`` owns a :class:`~concurrent.futures.ThreadPoolExecutor` of
+    ``threads - 1`` workers (the calling thread is the other one; the work is cut in at most two, so
+    ``threads > 2`` gains nothing); ``threads=1`` owns none and runs exactly :func:`recognise_targets`
+    / :func:`recognise_anchors`. Results are bit-identical for any ``threads``. Use as a context
+    manager or call :meth:`close`. Measured on the 2-vCPU dev machine with a training job on the other
+    core it is ≈ 2 % slower than the plain functions (no free core to use), hence
+    :data:`DEFAULT_RECOGNISER_THREADS` = 1; re-measure with :mod:`flyanchor.bench_perception`, whose
+    ``parallel_capacity_2threads_*`` keys say whether a second core was actually free.
+    """
+
+    def __init__(self, config: RecognitionConfig = _DEFAULT_CONFIG, *, threads: int = 2) -> None:
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        self.config = config
+        self.threads = threads
+        self._pool: ThreadPoolExecutor | None = (
+            ThreadPoolExecutor(max_workers=threads - 1, thread_name_prefix="recogniser") if threads > 1 else None
+        )
+
+    def targets(self, depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
+                T_world_camera: ArrayLike, **kwargs: Any) -> list[TargetObservation | Rejected]:
+        """:func:`recognise_targets` with this object's config and pool."""
+        return recognise_targets(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool, **kwargs)
+
+    def anchors(self, depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
+                T_world_camera: ArrayLike, **kwargs: Any) -> list[AnchorObservation | Rejected]:
+        """:func:`recognise_anchors` with this object's config and pool."""
+        return recognise_anchors(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool, **kwargs)
+
+    def recognise(self, depth: ArrayLike, targets: Sequence[Detection] | ArrayLike, anchors: Sequence[Detection] | ArrayLike,
+                  intrinsics: CameraIntrinsics, T_world_camera: ArrayLike, *, depth_scale: float | None = None,
+                  ) -> tuple[list[TargetObservation | Rejected], list[AnchorObservation | Rejected]]:
+        """(target results, anchor results) of one frame; identical to the two functions called in turn.
+
+        With a pool, the target boxes' k-d tree build + ``query_pairs`` (GIL released; the largest
+        GIL-free job of the frame) runs whole on the worker while this thread does the whole anchor
+        chain (not split: overlapping it with the anchors balances about as well, with one hand-off).
+        """
+        finish_targets = _start_targets(depth, targets, intrinsics, T_world_camera, self.config, None, depth_scale,
+                                        self._pool, offload_whole=True, split=False)
+        anchor_results = recognise_anchors(depth, anchors, intrinsics, T_world_camera, self.config,
+                                           depth_scale=depth_scale)
+        return finish_targets(), anchor_results
+
+    def close(self) -> None:
+        """Shut the pool down (idempotent)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __enter__(self) -> "Recogniser":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

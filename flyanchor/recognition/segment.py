@@ -8,18 +8,23 @@ cluster is then mapped back to the **raw** back-projected points of its voxels, 
 from __future__ import annotations
 
 import math
+from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import PixelWindow, backproject_window, shrink_box
-from flyanchor.recognition.clustering import _euclidean_cluster_labels, _voxel_downsample, cluster_centroids
+from flyanchor.recognition.clustering import _voxel_downsample, cluster_centroids, labels_from_pairs, neighbour_pairs
 
 #: Offset [m] between the clouds of different boxes in the shared voxel grid / k-d tree.
 _BOX_SEPARATION_M = 1.0e4
+
+#: Fewest voxels for which :func:`segment_boxes` splits the k-d tree work across an executor (below
+#: it, handing work to a thread costs more than it saves).
+MIN_VOXELS_TO_SPLIT = 1000
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,7 @@ def segment_boxes(
     max_range_m: float,
     depth_scale: float | None = None,
     nearest_mode: str = "centroid",
+    executor: Executor | None = None,
 ) -> list[BoxSegment]:
     """Run the chain for several boxes at once (arguments already validated by the caller).
 
@@ -61,6 +67,48 @@ def segment_boxes(
     is translated by ``box index × ≈_BOX_SEPARATION_M`` (a whole number of voxels) along x before the grid is built, so no voxel
     and no neighbour pair can ever span two boxes. Results equal running the boxes one by one (up to
     floating-point rounding of the shifted coordinates), at a fraction of the per-call overhead.
+
+    ``executor`` (optional, owned by the caller, e.g. :class:`.pipeline.Recogniser`): when given and
+    there are at least :data:`MIN_VOXELS_TO_SPLIT` voxels in two or more boxes, the boxes are cut into
+    two groups of about equal voxel count and the k-d tree build + ``query_pairs`` of one group runs
+    on the executor while the caller does the other (both release the GIL). Neighbour pairs never
+    span boxes, so the union of the two pair sets is the pair set of the whole; the components
+    (smallest-index roots) do not depend on the edge order, so the results are identical to the
+    single-threaded path. Without an executor everything runs in the calling thread.
+    :func:`start_segment_boxes` is the same in two steps, so a caller can do other work while the
+    executor builds the tree.
+    """
+    return start_segment_boxes(
+        depth, intrinsics, boxes_xyxy, T_world_camera, shrink_ratios=shrink_ratios, voxel_size_m=voxel_size_m,
+        cluster_tolerance_m=cluster_tolerance_m, min_cluster_points=min_cluster_points,
+        max_cluster_points=max_cluster_points, min_range_m=min_range_m, max_range_m=max_range_m,
+        depth_scale=depth_scale, nearest_mode=nearest_mode, executor=executor)()
+
+
+def start_segment_boxes(
+    depth: NDArray,
+    intrinsics: CameraIntrinsics,
+    boxes_xyxy: Sequence[NDArray[np.float64]],
+    T_world_camera: NDArray[np.float64],
+    *,
+    shrink_ratios: Sequence[float | tuple[float, float]],
+    voxel_size_m: float,
+    cluster_tolerance_m: float,
+    min_cluster_points: int,
+    max_cluster_points: int,
+    min_range_m: float,
+    max_range_m: float,
+    depth_scale: float | None = None,
+    nearest_mode: str = "centroid",
+    executor: Executor | None = None,
+    offload_whole: bool = False,
+    split: bool = True,
+) -> Callable[[], list[BoxSegment]]:
+    """First step of :func:`segment_boxes`: cloud + voxel grid now, k-d tree work (part of it) handed to
+    ``executor``; returns ``finish()`` → the list of :class:`BoxSegment` (call it once, in this thread).
+
+    With ``offload_whole`` the whole k-d tree job goes to the executor when it is not split (for a
+    caller that does other work before ``finish``); ``split=False`` never splits it.
     """
     m = len(boxes_xyxy)
     windows = [shrink_box(b, r, intrinsics.width, intrinsics.height) for b, r in zip(boxes_xyxy, shrink_ratios)]
@@ -68,10 +116,9 @@ def segment_boxes(
         backproject_window(depth, intrinsics, w, depth_scale=depth_scale, min_range_m=min_range_m, max_range_m=max_range_m)
         for w in windows
     ]
-    counts = np.array([c.shape[0] for c in clouds], dtype=np.intp)
-    empty = np.empty((0, 3))
     if m == 0:
-        return []
+        return list
+    counts = np.array([c.shape[0] for c in clouds], dtype=np.intp)
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
     points_world = np.concatenate(clouds) @ R.T + t
     box_of_point = np.repeat(np.arange(m), counts)
@@ -83,7 +130,24 @@ def segment_boxes(
     box_of_voxel = np.empty(voxels.shape[0], dtype=np.intp)
     box_of_voxel[inverse] = box_of_point
     n_vox_per_box = np.bincount(box_of_voxel, minlength=m)
-    labels, n_clusters = _euclidean_cluster_labels(voxels, cluster_tolerance_m, min_cluster_points, max_cluster_points)
+    pairs = _start_pairs(voxels, box_of_voxel, n_vox_per_box, cluster_tolerance_m, executor, offload_whole, split)
+
+    def finish() -> list[BoxSegment]:
+        i, j = pairs()
+        labels, n_clusters = labels_from_pairs(voxels.shape[0], i, j, min_cluster_points, max_cluster_points)
+        return _select(points_world, voxels, inverse, labels, n_clusters, box_of_voxel, n_vox_per_box, counts,
+                       windows, t, separation, nearest_mode, min_cluster_points, max_cluster_points)
+
+    return finish
+
+
+def _select(points_world: NDArray[np.float64], voxels: NDArray[np.float64], inverse: NDArray[np.intp],
+            labels: NDArray[np.intp], n_clusters: int, box_of_voxel: NDArray[np.intp], n_vox_per_box: NDArray[np.intp],
+            counts: NDArray[np.intp], windows: list[PixelWindow], t: NDArray[np.float64], separation: float,
+            nearest_mode: str, min_cluster_points: int, max_cluster_points: int) -> list[BoxSegment]:
+    """Nearest kept cluster per box → its raw points (last step of :func:`start_segment_boxes`)."""
+    m = len(windows)
+    empty = np.empty((0, 3))
     kept = labels >= 0
     box_of_cluster = np.full(n_clusters, -1, dtype=np.intp)
     box_of_cluster[labels[kept]] = box_of_voxel[kept]
@@ -111,6 +175,48 @@ def segment_boxes(
         out.append(BoxSegment(points_world[point_labels == best], int(counts[k]), int(n_vox_per_box[k]),
                               int(mine.size), windows[k]))
     return out
+
+
+def _start_pairs(voxels: NDArray[np.float64], box_of_voxel: NDArray[np.intp], n_vox_per_box: NDArray[np.intp],
+                 tol: float, executor: Executor | None, offload_whole: bool, split: bool,
+                 ) -> Callable[[], tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """Start the neighbour-pair search of the shared voxel array → ``result()`` giving edges (i, j), i < j.
+
+    With an executor the boxes are cut at the box boundary nearest to half the voxels and the larger
+    part's k-d tree runs on the executor; ``result()`` does the other part in the calling thread.
+    """
+    n = voxels.shape[0]
+
+    def whole() -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        p = neighbour_pairs(voxels, tol)
+        return p[:, 0], p[:, 1]
+
+    if executor is None or n == 0:
+        return whole
+    cut = 0
+    # Voxels are sorted by key and boxes are shifted apart along x (the major key), so each box's
+    # voxels form one contiguous run in box order; check it rather than rely on it.
+    if (split and n >= MIN_VOXELS_TO_SPLIT and np.count_nonzero(n_vox_per_box) >= 2
+            and bool((box_of_voxel[1:] >= box_of_voxel[:-1]).all())):
+        bounds = np.cumsum(n_vox_per_box)[:-1]
+        cut = int(bounds[np.argmin(np.abs(bounds - 0.5 * n))])  # a box boundary
+    if not 0 < cut < n:
+        if not offload_whole:
+            return whole
+        return executor.submit(whole).result
+    # The executor takes the larger part (the caller may do other work before result()).
+    big_first = cut >= n - cut
+    lo_part, hi_part = voxels[:cut], voxels[cut:]
+    future = executor.submit(neighbour_pairs, lo_part if big_first else hi_part, tol)
+
+    def result() -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        mine = neighbour_pairs(hi_part if big_first else lo_part, tol)
+        theirs = future.result()
+        first, second = (theirs, mine) if big_first else (mine, theirs)
+        second = second + cut
+        return np.concatenate([first[:, 0], second[:, 0]]), np.concatenate([first[:, 1], second[:, 1]])
+
+    return result
 
 
 def segment_box(
