@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     # ``register(subparsers)`` adding parsers whose ``func(args, console) -> int``.
     import importlib
 
-    for module_name in ("flyanchor.detector.cli", "flyanchor.hardware.cli"):
+    for module_name in ("flyanchor.mission.cli", "flyanchor.detector.cli", "flyanchor.hardware.cli"):
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:

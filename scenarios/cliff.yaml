@@ -3,7 +3,8 @@
 name: cliff
 description: >
   A cliff block 1.7 m high, its face 2.0 m in front of CubiX; a bar on two short posts runs along
-  the top edge, 0.2 m back from the face and 0.25 m above the top. One anchor ties a wire to it.
+  the top edge, 0.2 m back from the face and 0.45 m above the top (a railing the anchor can fly
+  under). One anchor ties a wire to it.
 robot:
   size_m: 0.4
   mass_kg: 8.0
@@ -25,8 +26,8 @@ environment:
       texture_tile_m: 0.3
   bars:
     - name: cliff_bar
-      p0_m: [2.2, -0.6, 1.95]
-      p1_m: [2.2, 0.6, 1.95]
+      p0_m: [2.2, -0.6, 2.15]
+      p1_m: [2.2, 0.6, 2.15]
       radius_m: 0.02
       target: true
       posts: {base_z_m: 1.7, radius_m: 0.025}

@@ -158,9 +158,9 @@ class D455Camera:
 
     # -- rendering -------------------------------------------------------------------------------------
 
-    def _update(self, data: mujoco.MjData) -> None:
+    def _update(self, data: mujoco.MjData, extra_geoms: bool = True) -> None:
         self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._option)
-        if self.scene_hook is not None:
+        if extra_geoms and self.scene_hook is not None:
             self.scene_hook(self._renderer.scene)
 
     def _depth_raw(self) -> NDArray[np.float32]:
@@ -227,7 +227,8 @@ class D455Camera:
         ``level='geom'`` geom ids, ``'body'`` body ids (``model.geom_bodyid``)."""
         if level not in ("geom", "body"):
             raise ValueError(f"level must be 'geom' or 'body', got {level!r}")
-        self._update(data)
+        # Only model geoms: the hook's extra geoms (wires) have no model id to segment by.
+        self._update(data, extra_geoms=False)
         self._renderer.enable_segmentation_rendering()
         try:
             seg = self._renderer.render()
