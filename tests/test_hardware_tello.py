@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 import pytest
 
-pytest.importorskip("djitellopy")
+import djitellopy  # noqa: F401  (a main dependency: a missing install must fail, not skip)
 
 from flyanchor.frames import yaw_matrix  # noqa: E402
 from flyanchor.hardware.protocols import DroneLink, DroneLinkError, TakeoffRefused, check_drone_link  # noqa: E402
