@@ -41,10 +41,8 @@ def _test_scene() -> Scenario:
 def scene():
     model, index = build_model(_test_scene())
     data = make_data(model, index)
-    try:
-        cam_exact = D455Camera(model, index.camera_name, noise=DepthNoiseSpec(enabled=False), seed=0)
-    except Exception as exc:  # pragma: no cover - depends on the machine
-        pytest.skip(f"no EGL rendering (install Debian libegl1 libgl1-mesa-dri): {exc}")
+    # No EGL on the machine is an error of the set-up (the Makefile installs it), not a reason to skip.
+    cam_exact = D455Camera(model, index.camera_name, noise=DepthNoiseSpec(enabled=False), seed=0)
     cam_noisy = D455Camera(model, index.camera_name, noise=DepthNoiseSpec(edge_dropout_prob=0.0), seed=1)
     yield model, index, data, cam_exact, cam_noisy
     cam_exact.close()

@@ -254,7 +254,7 @@ def test_close_stops_thread_and_socket():
 
 @pytest.fixture(scope="module")
 def djitello():
-    djitellopy = pytest.importorskip("djitellopy")
+    import djitellopy  # a main dependency: missing must fail, not skip
     prepare_djitellopy_loopback()
     djitellopy.Tello.LOGGER.setLevel(logging.WARNING)
     return djitellopy.Tello
