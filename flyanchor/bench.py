@@ -89,4 +89,7 @@ def run_benchmarks(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
     out.update(run_perception_benchmark(repeats=repeats, seed=seed))
     out.update(control_tick_benchmark(seed=seed))
     out.update(sim_benchmark(seed=seed))
+    from flyanchor.detector.onnx_detector import detector_benchmark
+
+    out.update(detector_benchmark())
     return out

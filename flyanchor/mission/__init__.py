@@ -1,0 +1,1 @@
+"""The mission: the whole stack on a robot rig (simulated or real)."""

@@ -1,0 +1,283 @@
+"""The mission: scan → assign → launch and recognise → re-observe → tie (all anchors of a side in
+parallel) → tension → drive → land, on any :class:`~flyanchor.mission.rig.Rig`.
+
+The stack runs exactly as in :mod:`flyanchor.demo.mission` (recognition, targets manager, planner,
+EKF, sequencer, PID), but against devices: RGB-D frames and a detector, drone links, winches, the
+pan-tilt head and CubiX's V-SLAM pose. Every phase has a timeout; any failure raises
+:class:`PhaseFailure` and the runner leaves the robot safe (drones land, winches hold). The runner
+never reads simulator truth; :mod:`flyanchor.mission.score` scores a finished run against it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+
+from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
+from flyanchor.anchor_control.pid import AnchorPid
+from flyanchor.config import StackConfig
+from flyanchor.mission.rig import Rig, head_angles_to
+from flyanchor.planner.sequencer import WaypointSequencer
+from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
+from flyanchor.recognition.anchor_observation import AnchorObservation
+from flyanchor.recognition.detection import Detector
+from flyanchor.recognition.pipeline import recognise_anchors, recognise_targets
+from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
+from flyanchor.targets.manager import TargetObservation, TargetsManager
+
+
+class MissionConfig(BaseModel):
+    """Timing and thresholds of the mission phases."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    control_rate_hz: float = Field(30.0, gt=0.0, le=200.0, description="EKF / PID / rc rate [Hz]")
+    head_settle_s: float = Field(0.6, ge=0.0, description="wait after moving the head before using frames [s]")
+    scan_aims_cubix: list[tuple[float, float, float]] = Field(
+        default_factory=lambda: [(2.0, 0.0, 1.4), (-2.0, 0.0, 1.4)],
+        description="points the head looks at while scanning [m; CubiX frame]")
+    scan_frames_per_aim: int = Field(10, ge=1, description="frames used per scan direction")
+    max_target_tilt_deg: float = Field(25.0, ge=0.0, le=90.0, description="targets steeper than this are not tied to [deg]")
+    hover_height_m: float = Field(0.8, gt=0.0, description="climb above the helipad before recognition [m]")
+    reobserve_fixes: int = Field(8, ge=1, description="camera fixes accepted while hovering at rest before tying")
+    wire_margin_m: float = Field(0.5, ge=0.0, description="wire paid out beyond the planner's need before take-off [m]")
+    lock_tension_n: float = Field(8.0, gt=0.0, description="winch tension that locks the anchor [N]")
+    wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
+    drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
+    phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
+
+
+class PhaseFailure(RuntimeError):
+    """A phase failed; ``phase``, ``anchor`` and ``reason`` go into the report."""
+
+    def __init__(self, phase: str, anchor: int | None, reason: str) -> None:
+        super().__init__(f"{phase} (anchor {anchor}): {reason}")
+        self.phase, self.anchor, self.reason = phase, anchor, reason
+
+
+@dataclass
+class Anchor:
+    """Per-drone stack state: its own EKF, PID and sequencer; nothing shared."""
+
+    index: int
+    ekf: AnchorEkf
+    pid: AnchorPid
+    state: str = "parked"
+    target_id: int | None = None
+    sequencer: WaypointSequencer | None = None
+    path_world: NDArray[np.float64] | None = None
+    t_tying_start: float | None = None
+    t_tying_done: float | None = None
+    estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
+
+
+class MissionRunner:
+    """One run of the mission on ``rig`` with ``detector``; :meth:`run` returns the stack's own log."""
+
+    def __init__(self, rig: Rig, detector: Detector, stack: StackConfig, config: MissionConfig | None = None,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.rig, self.detector, self.stack = rig, detector, stack
+        self.config = config or MissionConfig()
+        self.progress = progress or (lambda _m: None)
+        self.dt = 1.0 / self.config.control_rate_hz
+        self.targets = TargetsManager(stack.targets)
+        T_wc = rig.T_world_cubix()
+        self.anchors = [Anchor(i, AnchorEkf(T_wc @ rig.T_cubix_init(i), stack.anchor_ekf), AnchorPid(stack.pid))
+                        for i in range(len(rig.drones))]
+        self.phase = "init"
+        self.phase_log: list[tuple[str, float]] = []
+
+    # -------------------------------------------------------------------------------- helpers
+    def _enter(self, phase: str) -> None:
+        self.phase = phase
+        self.phase_log.append((phase, self.rig.time_s))
+        self.progress(f"{self.rig.time_s:6.1f} s  {phase}")
+
+    def _aim(self, p_world: NDArray[np.float64]) -> None:
+        pan, tilt = head_angles_to(self.rig.T_world_cubix(), self.rig.p_cubix_head(), p_world)
+        self.rig.point_head(pan, tilt)
+
+    def _p_world_exit(self, i: int) -> NDArray[np.float64]:
+        return (self.rig.T_world_cubix() @ np.append(self.rig.p_cubix_exit(i), 1.0))[:3]
+
+    def _tick(self, active: list[Anchor]) -> None:
+        """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
+        self.rig.wait(self.dt)
+        flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked")]
+        frame = self.rig.camera.read()
+        cands = np.zeros((0, 3))
+        if frame is not None and flying:
+            dets = [d for d in self.detector.detect(frame.rgb) if d.label == "anchor"]
+            if dets:
+                obs = recognise_anchors(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
+                cands = np.array([o.p_world for o in obs if isinstance(o, AnchorObservation)]).reshape(-1, 3)
+        assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
+        for a, j in zip(flying, assigned):
+            if a.ekf.initialized:
+                a.ekf.predict(self.dt)
+            a.ekf.update(None if j is None else cands[j], self.rig.drones[a.index].odometry())
+            if a.ekf.initialized:
+                a.estimates.append((self.rig.time_s, a.ekf.p_world))
+        for a in flying:
+            self._control(a, a in active)
+
+    def _control(self, a: Anchor, active: bool) -> None:
+        link = self.rig.drones[a.index]
+        if a.state == "takeoff":
+            link.send_rc(0, 0, 0, 0)  # keep-alive; the drone climbs by itself
+            return
+        if not a.ekf.initialized:
+            link.send_rc(0, 0, 0, 0)
+            return
+        if a.state == "tying" and active and a.sequencer is not None:
+            p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
+            if a.sequencer.done and a.t_tying_done is None:
+                a.t_tying_done = self.rig.time_s
+        else:
+            p_ref = a.ekf.p_world  # hold: damp the velocity only
+        cmd = a.pid.step(a.ekf.p_world, a.ekf.v_world, p_ref, a.ekf.yaw_world, self.dt)
+        link.send_rc(*cmd.rc)
+
+    def _until(self, phase: str, cond: Callable[[], bool], active: list[Anchor], anchor: int | None = None) -> None:
+        t0 = self.rig.time_s
+        while not cond():
+            if self.rig.time_s - t0 > self.config.phase_timeout_s:
+                raise PhaseFailure(phase, anchor, f"timeout after {self.config.phase_timeout_s:.0f} s")
+            self._tick(active)
+
+    # -------------------------------------------------------------------------------- phases
+    def scan(self) -> None:
+        self._enter("scan")
+        T_wc = self.rig.T_world_cubix()
+        for aim in self.config.scan_aims_cubix:
+            self._aim((T_wc @ np.append(np.asarray(aim, float), 1.0))[:3])
+            self.rig.wait(self.config.head_settle_s)
+            used = 0
+            t0 = self.rig.time_s
+            while used < self.config.scan_frames_per_aim:
+                if self.rig.time_s - t0 > self.config.phase_timeout_s:
+                    raise PhaseFailure("scan", None, "no camera frames")
+                self.rig.wait(self.dt)
+                frame = self.rig.camera.read()
+                if frame is None:
+                    continue
+                used += 1
+                dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
+                for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
+                    if isinstance(ob, RecognisedTarget):
+                        self.targets.observe(TargetObservation(ob.p_world, ob.q_world_xyzw, label=ob.label,
+                                                               diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m))
+                self.targets.predict(self.dt)
+        usable = self._usable_targets()
+        if len(usable) < len(self.anchors):
+            raise PhaseFailure("scan", None, f"found {len(usable)} usable converged targets "
+                               f"(of {len(self.targets.targets)} seen), need {len(self.anchors)}")
+
+    def _usable_targets(self) -> list:
+        out = []
+        for t in self.targets.targets:
+            tilt = math.degrees(math.asin(min(1.0, abs(float(t.T_world_target[2, 1])))))
+            if t.converged and tilt <= self.config.max_target_tilt_deg:
+                out.append(t)
+        return out
+
+    def assign_and_plan(self) -> None:
+        """One anchor per target (minimum summed helipad→target distance), a tying path each, and the
+        wire budget checked before anything takes off."""
+        self._enter("plan")
+        usable = self._usable_targets()
+        T_wc = self.rig.T_world_cubix()
+        pads = np.array([(T_wc @ self.rig.T_cubix_init(a.index))[:3, 3] for a in self.anchors])
+        cost = np.array([[np.linalg.norm(pads[i] - t.p_world) for t in usable] for i in range(len(pads))])
+        rows, cols = linear_sum_assignment(cost)
+        max_wire = self.stack.wire_drive.max_length_m
+        for i, j in zip(rows, cols):
+            a, t = self.anchors[int(i)], usable[int(j)]
+            p_exit = self._p_world_exit(a.index)
+            mirror = choose_mirror(path_world_to_target(t.T_world_target, p_exit[None, :])[0])
+            path = plan_tying_path_world(t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}))
+            budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world, bar_diameter_m=t.diameter_m)
+            if not budget.ok:
+                raise PhaseFailure("plan", a.index, f"target {t.id} out of wire reach: {budget.message}")
+            a.target_id, a.path_world = t.id, path
+            a.sequencer = WaypointSequencer(path, self.stack.sequencer.reach_radius_m, self.stack.sequencer.max_reach_speed_mps)
+            self._wire_need = getattr(self, "_wire_need", {})
+            self._wire_need[a.index] = min(max_wire, budget.required_m + self.config.wire_margin_m)
+
+    def launch(self, side: list[Anchor]) -> None:
+        """Pay out the wire, take off one by one, recognise each anchor (init-frame gating) and re-observe it at rest."""
+        for a in side:
+            self._enter(f"launch anchor {a.index}")
+            self.rig.winches[a.index].command_length(self._wire_need[a.index], 0.242)
+            self._until("pay out", lambda a=a: self.rig.winches[a.index].read().paid_out_m >= self._wire_need[a.index] - 0.01, [], a.index)
+            T_init = self.rig.T_world_cubix() @ self.rig.T_cubix_init(a.index)
+            self._aim(T_init[:3, 3] + T_init[:3, 2] * self.config.hover_height_m)
+            self.rig.drones[a.index].takeoff()
+            a.state = "takeoff"
+            self._until("takeoff", lambda a=a: self.rig.drones[a.index].is_flying and
+                        self.rig.drones[a.index].odometry().p_odom[2] >= self.config.hover_height_m * 0.9, [], a.index)
+            a.state = "hold"
+            self._until("recognise", lambda a=a: a.ekf.initialized, [], a.index)
+            n0 = a.ekf.n_camera_accepted
+            self._until("reobserve", lambda a=a, n0=n0: a.ekf.n_camera_accepted - n0 >= self.config.reobserve_fixes
+                        and float(np.linalg.norm(a.ekf.v_world)) < 0.05, [], a.index)
+
+    def tie(self, side: list[Anchor]) -> None:
+        """Fly the tying paths of ``side`` in parallel, then tension each wire to lock its anchor."""
+        self._enter("tie " + ",".join(str(a.index) for a in side))
+        est = {t.id: t for t in self.targets.targets}
+        self._aim(np.mean([est[a.target_id].p_world for a in side], axis=0))
+        for a in side:
+            a.state, a.t_tying_start = "tying", self.rig.time_s
+        self._until("tying", lambda: all(a.sequencer is not None and a.sequencer.done for a in side), side)
+        self._enter("tension " + ",".join(str(a.index) for a in side))
+        for a in side:
+            w = self.rig.winches[a.index]
+            w.command_length(max(0.05, w.read().paid_out_m - 3.0), self.config.wind_speed_mps)
+        def tensioned() -> bool:
+            return all(self.rig.winches[a.index].read().tension_n >= self.config.lock_tension_n for a in side)
+        self._until("tension", tensioned, side)
+        for a in side:
+            self.rig.winches[a.index].hold()
+            self.rig.drones[a.index].emergency()  # motors off: the anchor hangs on its lock
+            a.state = "locked"
+
+    def drive(self) -> None:
+        """Wind every wire by ``drive_wind_m`` within the winch limits (climb / lift)."""
+        self._enter("drive")
+        for i, w in enumerate(self.rig.winches):
+            if self.anchors[i].state == "locked":
+                w.command_length(max(0.05, w.read().paid_out_m - self.config.drive_wind_m), 0.242)
+        self.rig.wait(self.config.drive_wind_m / 0.242 + 1.0)
+        for w in self.rig.winches:
+            w.hold()
+
+    def run(self) -> dict[str, Any]:
+        """Run all phases; always leaves the robot safe. Returns the stack-side log (no truth)."""
+        failure = None
+        try:
+            self.scan()
+            self.assign_and_plan()
+            self.rig.set_helipads(True)
+            self.rig.wait(1.0)
+            T_wc = self.rig.T_world_cubix()
+            front = [a for a in self.anchors if (T_wc @ self.rig.T_cubix_init(a.index))[0, 3] >= T_wc[0, 3]]
+            back = [a for a in self.anchors if a not in front]
+            for side in (front, back):
+                if side:
+                    self.launch(side)
+                    self.tie(side)
+            self.drive()
+            self._enter("done")
+        except PhaseFailure as exc:
+            failure = {"phase": exc.phase, "anchor": exc.anchor, "reason": exc.reason}
+            self.progress(f"FAILED {exc}")
+        finally:
+            self.rig.safe_stop()
+        return {"failure": failure, "phases": self.phase_log}

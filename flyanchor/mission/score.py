@@ -1,0 +1,91 @@
+"""Score a finished simulated mission against the simulator's truth (never used by the stack)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flyanchor.mission.runner import MissionRunner
+from flyanchor.sim.tie_judge import wire_geometry
+from flyanchor.sim.wire import Capsule
+from flyanchor.sim.world import SimWorld
+
+
+@dataclass
+class TruthRecorder:
+    """Samples the world's truth after every rig wait (attach with ``rig.on_wait.append(rec)``)."""
+
+    world: SimWorld
+    t_s: list[float] = field(default_factory=list)
+    p_world_drones: list[NDArray[np.float64]] = field(default_factory=list)
+    p_world_cubix: list[NDArray[np.float64]] = field(default_factory=list)
+    max_tension_n: float = 0.0
+    max_paid_out_m: float = 0.0
+
+    def __call__(self) -> None:
+        w = self.world
+        self.t_s.append(w.t)
+        self.p_world_drones.append(np.array([w.truth.p_world_drone(i) for i in range(len(w.drones))]))
+        self.p_world_cubix.append(w.truth.T_world_cubix()[:3, 3].copy())
+        for i in range(len(w.wires)):
+            self.max_tension_n = max(self.max_tension_n, w.truth.wire_tension_n(i))
+            self.max_paid_out_m = max(self.max_paid_out_m, w.winches[i].paid_out_m)
+
+
+def _axis_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    d = (b - a) / np.linalg.norm(b - a)
+    r = p - a
+    return float(np.linalg.norm(r - (r @ d) * d))
+
+
+def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: TruthRecorder) -> dict[str, Any]:
+    """Report fields against truth: targets, wires (tie judge on the simulated wire), anchors, drive."""
+    truths = [t for t in world.index.targets]
+    targets = []
+    match: dict[int, Any] = {}
+    for t in runner.targets.targets:
+        best = min(truths, key=lambda g: _axis_distance(t.p_world, g.p0_world, g.p1_world)
+                   + float(np.linalg.norm(t.p_world - 0.5 * (g.p0_world + g.p1_world))))
+        match[t.id] = best
+        axis = (best.p1_world - best.p0_world) / np.linalg.norm(best.p1_world - best.p0_world)
+        targets.append({
+            "id": t.id, "label": t.label, "truth": best.name,
+            "position_error_m": _axis_distance(t.p_world, best.p0_world, best.p1_world),
+            "axis_error_deg": math.degrees(math.acos(min(1.0, abs(float(t.T_world_target[:3, 1] @ axis))))),
+            "radius_error_m": abs(t.diameter_m / 2 - best.radius_m),
+        })
+    times = np.asarray(rec.t_s)
+    wires, anchors = [], []
+    for a in runner.anchors:
+        truth_p = np.array([p[a.index] for p in rec.p_world_drones]) if rec.p_world_drones else np.zeros((0, 3))
+        errs = []
+        for t_est, p_est in a.estimates:
+            if a.t_tying_start is None or t_est < a.t_tying_start or (a.t_tying_done and t_est > a.t_tying_done):
+                continue
+            k = int(np.clip(np.searchsorted(times, t_est), 0, len(times) - 1)) if len(times) else 0
+            if len(times) and abs(times[k] - t_est) < 1e-6:
+                errs.append(float(np.linalg.norm(p_est - truth_p[k])))
+        e = np.asarray(errs) if errs else np.array([np.nan])
+        anchors.append({"id": a.index, "position_rmse_m": float(np.sqrt(np.mean(e**2))), "max_error_m": float(np.max(e))})
+        if a.target_id is None:
+            continue
+        g = match[a.target_id]
+        geo = wire_geometry(world.truth.wire_nodes(a.index), Capsule(g.p0_world, g.p1_world, g.radius_m))
+        p_anchor = world.data.site_xpos[world.index.anchor_site_ids[a.index]]
+        at_target = _axis_distance(p_anchor, g.p0_world, g.p1_world) < 0.15
+        wires.append({
+            "anchor": a.index, "target": a.target_id, "truth": g.name,
+            "tied": bool(abs(geo.wrap_turns) >= 1.0 and geo.crossing and at_target and a.state == "locked"),
+            "wrap_turns": float(geo.wrap_turns), "crossing": bool(geo.crossing), "anchor_at_target": bool(at_target),
+            "time_to_tie_s": (a.t_tying_done - a.t_tying_start) if (a.t_tying_done and a.t_tying_start) else None,
+        })
+    cubix = np.asarray(rec.p_world_cubix) if rec.p_world_cubix else np.zeros((1, 3))
+    drive = {"completed": log["failure"] is None, "displacement_m": float(np.linalg.norm(cubix[-1] - cubix[0])),
+             "rise_m": float(cubix[:, 2].max() - cubix[0, 2]), "max_tension_n": rec.max_tension_n,
+             "max_paid_out_m": rec.max_paid_out_m}
+    return {"targets": targets, "wires": wires, "anchors": anchors, "drive": drive,
+            "success": bool(log["failure"] is None and wires and all(w["tied"] for w in wires) and len(wires) == len(runner.anchors))}

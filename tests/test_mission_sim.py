@@ -1,0 +1,46 @@
+"""The mission's first phases on the MuJoCo cliff scene: rendered RGB-D + oracle boxes → targets and a plan,
+scored against the simulator's truth; a target out of wire reach is refused before take-off."""
+
+import numpy as np
+import pytest
+
+from flyanchor.config import StackConfig
+from flyanchor.detector.oracle import OracleDetector
+from flyanchor.mission.rig import SimRig
+from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
+from flyanchor.mission.score import _axis_distance
+from flyanchor.sim.world import SimWorld
+
+
+@pytest.fixture(scope="module")
+def cliff() -> SimWorld:
+    w = SimWorld("cliff", seed=1, camera_rate_hz=10)
+    yield w
+    w.close()
+
+
+def test_scan_finds_the_cliff_bar_within_2cm_3deg_and_plans_a_tie(cliff: SimWorld) -> None:
+    rig = SimRig(cliff)
+    det = OracleDetector.from_scene(cliff.camera, cliff.data, cliff.index)
+    runner = MissionRunner(rig, det, StackConfig(), MissionConfig(scan_aims_cubix=[(2.0, 0.0, 1.4)]))
+    runner.scan()
+    runner.assign_and_plan()
+    (truth,) = [t for t in cliff.index.targets if t.is_target]
+    (est,) = [t for t in runner.targets.targets if t.converged]
+    assert _axis_distance(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
+    axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
+    assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
+    assert abs(est.diameter_m / 2 - truth.radius_m) <= 0.01
+    a = runner.anchors[0]
+    assert a.target_id == est.id and a.path_world is not None and a.path_world.shape == (6, 3)
+    assert all(d.mode == "landed" for d in cliff.drones)  # nothing took off during scan and plan
+
+
+def test_target_out_of_wire_reach_is_refused_before_take_off(cliff: SimWorld) -> None:
+    rig = SimRig(cliff)
+    det = OracleDetector.from_scene(cliff.camera, cliff.data, cliff.index)
+    short = StackConfig().model_copy(update={"wire_drive": StackConfig().wire_drive.model_copy(update={"max_length_m": 1.5})})
+    runner = MissionRunner(rig, det, short, MissionConfig(scan_aims_cubix=[(2.0, 0.0, 1.4)]))
+    log = runner.run()
+    assert log["failure"]["phase"] == "plan" and "out of wire reach" in log["failure"]["reason"]
+    assert all(d.mode == "landed" for d in cliff.drones)
