@@ -106,3 +106,15 @@ def look_at_camera(p_world_camera: ArrayLike, p_world_target: ArrayLike) -> NDAr
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return make_transform(np.column_stack([x, y, z]), eye)
+
+
+def distance_to_line(p: ArrayLike, a: ArrayLike, b: ArrayLike) -> float:
+    """Distance [m] from point ``p`` (3,) to the infinite line through ``a`` and ``b`` (3,) (one frame)."""
+    a_ = np.asarray(a, dtype=np.float64)
+    d = np.asarray(b, dtype=np.float64) - a_
+    n = float(np.linalg.norm(d))
+    if n < 1e-12:
+        raise ValueError(f"a and b must differ to define a line, both are {a_.tolist()}")
+    r = np.asarray(p, dtype=np.float64) - a_
+    d /= n
+    return float(np.linalg.norm(r - (r @ d) * d))

@@ -83,3 +83,11 @@ def test_validators_name_the_value() -> None:
         check_transform("T_world_camera", bad)
     with pytest.raises(ValueError, match="positive semi-definite"):
         check_covariance("P", np.diag([1.0, -1.0]), 2)
+
+
+def test_distance_to_line_is_perpendicular_distance() -> None:
+    from flyanchor.frames import distance_to_line
+
+    assert distance_to_line([1.0, 2.0, 5.0], [0.0, 0.0, 0.0], [0.0, 0.0, 3.0]) == pytest.approx(np.sqrt(5.0))
+    with pytest.raises(ValueError, match="must differ"):
+        distance_to_line([0, 0, 0], [1, 1, 1], [1, 1, 1])

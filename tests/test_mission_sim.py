@@ -8,7 +8,7 @@ from flyanchor.config import StackConfig
 from flyanchor.detector.oracle import OracleDetector
 from flyanchor.mission.rig import SimRig
 from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
-from flyanchor.mission.score import _axis_distance
+from flyanchor.frames import distance_to_line
 from flyanchor.sim.world import SimWorld
 
 
@@ -27,7 +27,7 @@ def test_scan_finds_the_cliff_bar_within_2cm_3deg_and_plans_a_tie(cliff: SimWorl
     runner.assign_and_plan()
     (truth,) = [t for t in cliff.index.targets if t.is_target]
     (est,) = [t for t in runner.targets.targets if t.converged]
-    assert _axis_distance(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
+    assert distance_to_line(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
     axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
     assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
     assert abs(est.diameter_m / 2 - truth.radius_m) <= 0.01

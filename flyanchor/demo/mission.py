@@ -30,7 +30,7 @@ from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.demo.oracle import oracle_detections
 from flyanchor.demo.world import DemoWorld, DemoWorldConfig
-from flyanchor.frames import look_at_camera, make_transform
+from flyanchor.frames import distance_to_line, look_at_camera, make_transform
 from flyanchor.planner.sequencer import WaypointSequencer
 from flyanchor.planner.tying import (
     check_wire_budget,
@@ -91,12 +91,6 @@ class AnchorSlot:
     errors_tying: list[float] = field(default_factory=list)
     truth_path: list[NDArray[np.float64]] = field(default_factory=list)
     planned_path_world: NDArray[np.float64] | None = None
-
-
-def _axis_line_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-    d = (b - a) / np.linalg.norm(b - a)
-    r = p - a
-    return float(np.linalg.norm(r - (r @ d) * d))
 
 
 def _segment_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
@@ -296,7 +290,7 @@ class DemoMission:
             cosang = abs(float(y_est @ bar.axis_world))
             out.append({
                 "id": t.id, "label": t.label, "truth": bar.name,
-                "position_error_m": _axis_line_distance(t.p_world, bar.p0_world, bar.p1_world),
+                "position_error_m": distance_to_line(t.p_world, bar.p0_world, bar.p1_world),
                 "axis_error_deg": math.degrees(math.acos(min(1.0, cosang))),
                 "radius_error_m": abs(t.diameter_m / 2 - bar.radius_m),
                 "n_obs": t.n_obs, "converged": t.converged,

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flyanchor.frames import distance_to_line
 from flyanchor.mission.runner import MissionRunner
 from flyanchor.sim.tie_judge import wire_geometry
 from flyanchor.sim.wire import Capsule
@@ -36,25 +37,19 @@ class TruthRecorder:
             self.max_paid_out_m = max(self.max_paid_out_m, w.winches[i].paid_out_m)
 
 
-def _axis_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-    d = (b - a) / np.linalg.norm(b - a)
-    r = p - a
-    return float(np.linalg.norm(r - (r @ d) * d))
-
-
 def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: TruthRecorder) -> dict[str, Any]:
     """Report fields against truth: targets, wires (tie judge on the simulated wire), anchors, drive."""
     truths = [t for t in world.index.targets]
     targets = []
     match: dict[int, Any] = {}
     for t in runner.targets.targets:
-        best = min(truths, key=lambda g: _axis_distance(t.p_world, g.p0_world, g.p1_world)
+        best = min(truths, key=lambda g: distance_to_line(t.p_world, g.p0_world, g.p1_world)
                    + float(np.linalg.norm(t.p_world - 0.5 * (g.p0_world + g.p1_world))))
         match[t.id] = best
         axis = (best.p1_world - best.p0_world) / np.linalg.norm(best.p1_world - best.p0_world)
         targets.append({
             "id": t.id, "label": t.label, "truth": best.name,
-            "position_error_m": _axis_distance(t.p_world, best.p0_world, best.p1_world),
+            "position_error_m": distance_to_line(t.p_world, best.p0_world, best.p1_world),
             "axis_error_deg": math.degrees(math.acos(min(1.0, abs(float(t.T_world_target[:3, 1] @ axis))))),
             "radius_error_m": abs(t.diameter_m / 2 - best.radius_m),
         })
@@ -76,7 +71,7 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         g = match[a.target_id]
         geo = wire_geometry(world.truth.wire_nodes(a.index), Capsule(g.p0_world, g.p1_world, g.radius_m))
         p_anchor = world.data.site_xpos[world.index.anchor_site_ids[a.index]]
-        at_target = _axis_distance(p_anchor, g.p0_world, g.p1_world) < 0.15
+        at_target = distance_to_line(p_anchor, g.p0_world, g.p1_world) < 0.15
         wires.append({
             "anchor": a.index, "target": a.target_id, "truth": g.name,
             "tied": bool(abs(geo.wrap_turns) >= 1.0 and geo.crossing and at_target and a.state == "locked"),
