@@ -95,6 +95,17 @@ def test_short_wire_never_forms_the_crossing(short_wire: Wire) -> None:
     assert short_wire.length_m() <= 1.3 * 1.01
 
 
+def test_judge_accepts_the_planned_wrap(full_wrap: Wire) -> None:
+    """The planner's wrap, flown by the drone, locks: wound to 20 N with the motors off, the wire
+    grips the bar (capstan friction on its contact nodes) and the anchor stays on the bar."""
+    r = judge_tie(full_wrap, BAR, hold_tension_n=20.0, hold_time_s=0.5, max_wind_time_s=6.0)
+    assert r.tied, r.reason
+    assert r.wrap_turns >= 1.0
+    assert r.slip_m < 0.02
+    assert r.anchor_distance_m < 0.05
+    assert r.tension_reached_n >= 18.0
+
+
 def test_judge_rejects_half_wrap(half_wrap: Wire) -> None:
     r = judge_tie(half_wrap, BAR, hold_tension_n=20.0, hold_time_s=0.3, max_wind_time_s=3.0)
     assert not r.tied

@@ -169,3 +169,49 @@ def test_validation_names_the_value() -> None:
 def test_benchmark_runs() -> None:
     out = measure_wire_steps_per_s(1, n_nodes=41, steps=5)
     assert out["steps_per_s"] > 0
+
+
+def _capstan_slip(mu: float, ratio: float, hold_s: float = 0.6) -> tuple[float, float]:
+    """One full turn of wire around a 4 cm bar: a 2 kg mass hangs on the free end, a slipping winch
+    holds the other end at m g / ``ratio``. Returns how far the mass sinks [m] during ``hold_s``
+    after 0.3 s of settling, and the largest segment strain at the end. Capstan (Euler–Eytelwein):
+    it holds iff ratio ≤ e^{μ 2π}."""
+    import math
+
+    from flyanchor.sim.winch import Winch, WinchParams
+
+    mass, seg, zb, R = 2.0, 0.01, 1.0, 0.02
+    P = WireParams(axial_stiffness_n=6000.0, friction_static=mu, friction_dynamic=mu, anchor_mass_kg=mass)
+    Rc = (R + 0.5 * P.diameter_m) / math.cos(0.5 * seg / (R + 0.5 * P.diameter_m)) + 2e-4
+    th = np.linspace(math.pi, 3 * math.pi, 400)  # down the -x side, under, up, over, down again
+    helix = np.stack([Rc * np.cos(th), np.linspace(-0.015, 0.015, 400), zb + Rc * np.sin(th)], axis=1)
+    top = np.array([-Rc, -0.015, zb + 0.4])
+    bottom = np.array([-Rc, 0.015, zb - 0.4])
+    fine = np.vstack([np.linspace(top, helix[0], 200, endpoint=False), helix, np.linspace(helix[-1], bottom, 200)[1:]])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    n = int(round(s[-1] / seg)) + 1
+    nodes = np.stack([np.interp(np.linspace(0, s[-1], n), s, fine[:, k]) for k in range(3)], axis=1)
+    L = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
+    bar = Capsule([0.0, -0.5, zb], [0.0, 0.5, zb], R)
+    w = Wire(n, P, nodes[0], nodes[-1], paid_out_m=L, nodes_world=nodes, obstacles=[bar])
+    winch = Winch(WinchParams(tension_limit_n=mass * 9.80665 / ratio, slip=True, knee_fraction=0.2,
+                              max_length_m=5.0, max_speed_mps=0.1), paid_out_m=L)
+    winch.wind()
+    z0 = None
+    for k in range(int((0.3 + hold_s) / 0.002)):
+        w.step(0.002, nodes[0], None, paid_out_m=winch.update(0.002, w.tension_at_exit_n))
+        if k == int(0.3 / 0.002):
+            z0 = float(w.p_world_anchor[2])
+    assert np.isfinite(w.nodes_world).all()
+    return z0 - float(w.p_world_anchor[2]), w.max_segment_stretch()
+
+
+def test_capstan_one_turn_holds_below_and_slips_above_e_mu_theta() -> None:
+    """μ = 0.35, one turn: e^{μ 2π} ≈ 9.0. A 1:6 load ratio holds; 1:20 slips; so does 1:3 without friction."""
+    slip, strain = _capstan_slip(0.35, 6.0)
+    assert slip < 0.002
+    assert strain < 0.01  # elastic: 19.6 N / 6 kN ≈ 0.3 %
+    for mu, ratio in ((0.35, 20.0), (0.0, 3.0)):
+        slip, strain = _capstan_slip(mu, ratio)
+        assert slip > 0.02
+        assert strain < 0.05  # a wire slipping fast over the bar stretches more, transiently

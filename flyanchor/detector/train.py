@@ -85,9 +85,12 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         YOLO(str(last)).train(resume=True)
     else:
         model = YOLO(cfg.model)
+        # a .pt checkpoint continues from its weights; ultralytics re-initialises them unless
+        # ``pretrained`` names the weights file (``pretrained=False`` would train from scratch)
+        init = str(Path(cfg.model).resolve()) if cfg.model.endswith(".pt") else False
         model.train(data=cfg.data, epochs=cfg.epochs, imgsz=cfg.imgsz, batch=cfg.batch, workers=cfg.workers, device="cpu",
                     project=str(Path(cfg.project).resolve()), name=cfg.name, exist_ok=True, seed=cfg.seed, deterministic=False,
-                    pretrained=False, amp=False, plots=False, patience=cfg.patience, close_mosaic=cfg.close_mosaic,
+                    pretrained=init, amp=False, plots=False, patience=cfg.patience, close_mosaic=cfg.close_mosaic,
                     cache="ram" if cfg.cache else False, save_period=1, warmup_epochs=1.0, verbose=True)
     best = run_dir / "weights" / "best.pt"
     return best if best.is_file() else run_dir / "weights" / "last.pt"

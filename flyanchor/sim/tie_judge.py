@@ -21,14 +21,17 @@ physics), never at the plan that produced it. A tie (the paper's method) needs t
    crossing; ``anchor_caught`` whether the anchor's hook touches the wire's earlier part.
 3. **Hold.** Under winch tension the anchor end stays: :func:`judge_tie` winds a copy of the
    wire with a winch whose tension limit is ``hold_tension_n`` (taking up the slack at ≤ the winch
-   speed), then holds that tension for ``hold_time_s`` with a free anchor (motors off: the drone
-   is a point mass on the wire's end). ``slip_m`` is the anchor's displacement during the hold
-   phase. The tie holds when the tension was reached, ``slip_m ≤ slip_tol_m`` and the anchor
+   speed), lets the wire that snapped taut settle for ``settle_time_s``, then holds that tension
+   for ``hold_time_s`` with a free anchor (motors off: the drone is a point mass on the wire's
+   end). ``slip_m`` is the anchor's displacement during the hold phase. The wire grips the bar
+   by Coulomb friction on its contact nodes (the capstan, see :mod:`flyanchor.sim.wire`). The tie holds when the tension was reached, ``slip_m ≤ slip_tol_m`` and the anchor
    ends within ``near_tol_m`` of the bar's surface. A wire with less than a turn, or without a
    crossing for the hook to catch on, slides off the bar instead: the tension is never reached
    (the winch winds the wire in) or the anchor runs away.
 
-``tied`` = wrap ∧ crossing ∧ hold, each judged on the wire's state *after* the hold test.
+``tied`` = wrap ∧ crossing ∧ hold: wrap and hold judged on the wire's state *after* the hold test;
+the crossing must exist in the wire the drone laid (before) or after the hold (a crossing pulled
+tight can end up with its two parts side by side).
 """
 
 from __future__ import annotations
@@ -187,6 +190,7 @@ def judge_tie(
     p_world_exit: ArrayLike | None = None,
     hold_tension_n: float = 20.0,
     hold_time_s: float = 1.0,
+    settle_time_s: float = 0.5,
     max_wind_time_s: float = 10.0,
     dt: float = 0.002,
     min_turns: float = 1.0,
@@ -243,9 +247,13 @@ def judge_tie(
             break
         if winch.paid_out_m <= wp.min_length_m + 1e-9:
             break
-    p_hold0 = w.p_world_anchor
     tension_ok = w.tension_at_exit_n >= 0.9 * hold_tension_n
-    # 2) hold (keep winding against the limit) and watch the anchor
+    # 2) let the wire that just snapped taut settle (motors off), then hold (keep winding against
+    #    the limit) and watch the anchor
+    for _ in range(int(round(settle_time_s / dt))):
+        L = winch.update(dt, w.tension_at_exit_n)
+        w.step(dt, pe, None, paid_out_m=L)
+    p_hold0 = w.p_world_anchor
     n_hold = max(1, int(round(hold_time_s / dt)))
     t_sum = 0.0
     for _ in range(n_hold):
@@ -258,7 +266,7 @@ def judge_tie(
     reasons = []
     if abs(after.wrap_turns) < min_turns:
         reasons.append(f"wire wraps {after.wrap_turns:+.2f} turns < {min_turns}")
-    if not after.crossing:
+    if not (before.crossing or after.crossing):
         reasons.append("no crossing of the wire near the bar")
     if not tension_ok or t_mean < 0.8 * hold_tension_n:
         reasons.append(

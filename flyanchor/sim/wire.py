@@ -195,6 +195,8 @@ class WireParams(BaseModel):
     self_contact_margin_m: float = Field(0.15, gt=0.0, le=5.0, description="Self-contact is resolved only for segments within this distance of a capsule's surface (where crossings matter) [m].")
     anchor_radius_m: float = Field(0.01, gt=0.0, le=0.3, description="Contact radius of the anchor node against primitives [m].")
     anchor_mass_kg: float = Field(0.092, gt=0.0, le=100.0, description="Mass of the free anchor end (Tello 87 g + 5 g hook) [kg]; used only in free mode.")
+    capsule_contact_gap_m: float = Field(0.001, ge=0.0, le=0.05, description="A node whose predicted position is within this gap of a capsule's (bar's) surface is a contact node for the substep: it moves in the surface's tangent plane inside the chain solve, and sticks or slides by Coulomb's law [m].")
+    friction_passes: int = Field(3, ge=0, le=20, description="Coulomb passes (lift-off, slide, re-solve) on the bar contacts after each chain solve.")
     substeps: int = Field(4, ge=1, le=100, description="XPBD substeps per call of Wire.step.")
     iterations: int = Field(2, ge=1, le=20, description="Chain-solve + contact iterations per substep.")
 
@@ -287,6 +289,8 @@ class Wire:
         self._rest = np.full(n - 1, self.l_seg)
         self._mu = np.zeros(n - 1)
         self._mu_prev = np.zeros(n - 1)
+        self._stick = np.zeros(n, dtype=bool)
+        self._sliding = np.zeros(n, dtype=bool)
         self.obstacles: list[Primitive] = list(obstacles)
         self._free_anchor = False
         self._pe = pe.copy()
@@ -360,6 +364,8 @@ class Wire:
         else:
             w[-1] = 0.0
         self._w = w
+        self._wk = w.copy()
+        self._nu = np.zeros((len(self._x), 3))
         self._radius = np.full(len(self._x), 0.5 * self.params.diameter_m)
         self._radius[-1] = max(self.params.anchor_radius_m, 0.5 * self.params.diameter_m)
 
@@ -381,6 +387,8 @@ class Wire:
             self._rest = np.insert(self._rest, 1, self.l_seg)
             self._mu = np.insert(self._mu, 1, self._mu[0])
             self._mu_prev = np.insert(self._mu_prev, 1, self._mu_prev[0])
+            self._stick = np.insert(self._stick, 1, False)
+            self._sliding = np.insert(self._sliding, 1, False)
             r0 -= self.l_seg
             changed = True
         while r0 < 0.5 * self.l_seg and len(self._x) > 2:
@@ -391,6 +399,8 @@ class Wire:
             self._rest = np.delete(self._rest, 1)
             self._mu = np.delete(self._mu, 1)
             self._mu_prev = np.delete(self._mu_prev, 1)
+            self._stick = np.delete(self._stick, 1)
+            self._sliding = np.delete(self._sliding, 1)
             changed = True
         self._rest[0] = max(r0, 1e-4)
         if changed or True:
@@ -466,6 +476,7 @@ class Wire:
             p[-1] = pa
         self._mu_prev = self._mu.copy()
         self._mu[:] = 0.0
+        self._begin_capsule_contacts(p, x)
         for it in range(P.iterations):
             res = self._solve_chain(p, h)
             last = it == P.iterations - 1
@@ -475,9 +486,14 @@ class Wire:
                 while res > 1e-4 * self.l_seg and extra < 8:
                     res = self._solve_chain(p, h)
                     extra += 1
+            for _ in range(P.friction_passes):
+                if not self._capsule_friction(p, h, f_ext):
+                    break
+                self._solve_chain(p, h)  # nodes lifted off or slid: solve again with the new pins
             self._collide(p, x, friction=last)
             if P.self_contact and last:
                 self._self_contact(p)
+        self._sliding = self._slid & self._cmask
         self._v = (p - x) / h
         self._x = p
 
@@ -488,7 +504,8 @@ class Wire:
         hanging rope is solved as one piece), refined by a few passes that drop segments whose
         multiplier would push and add slack ones that the solve would stretch.
         """
-        w = self._w
+        w = self._wk
+        nu = self._nu
         mu = self._mu
         d = p[1:] - p[:-1]
         ln = np.sqrt(np.einsum("ij,ij->i", d, d))
@@ -498,9 +515,14 @@ class Wire:
         if not active.any():
             return 0.0
         at = self._rest / (self.params.axial_stiffness_n * h * h)
-        diag0 = w[:-1] + w[1:] + at
+        # node mobility W_k = w_k (I - ν_k ν_kᵀ): a node on a bar moves in the surface's tangent plane
+        # (ν = 0 for free nodes, w = 0 for fixed and stuck ones); each node joins two segments, so
+        # the system stays tridiagonal with the bar contacts inside it
+        a_here = np.einsum("ij,ij->i", n, nu[:-1])  # n_k · ν_k
+        a_next = np.einsum("ij,ij->i", n, nu[1:])  # n_k · ν_{k+1}
+        diag0 = w[:-1] * (1.0 - a_here**2) + w[1:] * (1.0 - a_next**2) + at
         rhs0 = C - at * mu
-        off0 = -w[1:-1] * np.einsum("ij,ij->i", n[:-1], n[1:])
+        off0 = -w[1:-1] * (np.einsum("ij,ij->i", n[:-1], n[1:]) - a_next[:-1] * a_here[1:])
         for _ in range(6):
             off = np.where(active[:-1] & active[1:], off0, 0.0)
             diag = np.where(active, diag0, 1.0)
@@ -527,8 +549,10 @@ class Wire:
         mu += dmu
         corr = n * dmu[:, None]
         D = np.zeros_like(p)
-        D[:-1] += w[:-1, None] * corr
-        D[1:] -= w[1:, None] * corr
+        D[:-1] += corr
+        D[1:] -= corr
+        D -= np.einsum("ij,ij->i", D, nu)[:, None] * nu
+        D *= w[:, None]
         # Geometric stiffness (Jacobi): a taut wire resists sideways node motion with stiffness
         # μ/l from each neighbouring segment; without it the simultaneous (Jacobi-like) Newton
         # update amplifies zig-zag modes once T h² / (m l) ≳ 1. Scale the transverse part of each
@@ -544,6 +568,214 @@ class Wire:
         par = np.einsum("ij,ij->i", D, tang)[:, None] * tang
         p += par + (D - par) / (1.0 + w * g)[:, None]
         return float(np.abs(np.where(active, rhs0, 0.0)).max())
+
+    # ------------------------------------------------------------------ bar (capsule) contacts
+    def _begin_capsule_contacts(self, p: NDArray[np.float64], x: NDArray[np.float64]) -> None:
+        """Find the nodes on capsules (bars, branches) for this substep and pin them.
+
+        A dynamic node whose prediction ``p`` lies within ``capsule_contact_gap_m`` of a capsule's
+        surface is a contact node with outward normal ν: it is pinned (zero mobility in the chain
+        solve, so the tension may differ on its two sides — static friction). A node that was on the
+        bar in the previous substep stays where it was; a node arriving is put on the surface.
+        :meth:`_capsule_friction` then frees the nodes the wire lifts off and slides the ones whose
+        needed friction leaves Coulomb's cone. Contact nodes sit at
+        R_c = (R + r) / cos(l / (2 (R + r))), so that the chord between two of them clears the bar.
+        Sets ``_cmask`` (N,), ``_nu`` (N, 3), ``_ccap`` (N,) (capsule index or -1) and ``_wk`` (N,).
+        """
+        N = len(p)
+        nu = np.zeros((N, 3))
+        cmask = np.zeros(N, dtype=bool)
+        ccap = np.full(N, -1, dtype=np.intp)
+        prev = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
+        if len(self._sliding) != N:
+            self._sliding = np.zeros(N, dtype=bool)
+        dyn = self._w > 0
+        gap = self.params.capsule_contact_gap_m
+        r_wire = 0.5 * self.params.diameter_m
+        self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []
+        for c in self.obstacles:
+            if not isinstance(c, Capsule):
+                continue
+            a, ab = c.p0_world, c.p1_world - c.p0_world
+            ab2 = float(ab @ ab)
+            Rr = c.radius_m + r_wire
+            Rc = Rr / math.cos(min(0.5 * self.l_seg / Rr, 0.7))
+            self._cap_axes.append((a, ab, ab2, Rc - r_wire))
+            k = len(self._cap_axes) - 1
+            t = np.clip((p - a) @ ab / ab2, 0.0, 1.0)
+            dv = p - (a + t[:, None] * ab)
+            dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+            m = dyn & ~cmask & (dist < Rc - r_wire + self._radius + gap) & (dist > 1e-9)
+            if m.any():
+                idx = np.nonzero(m)[0]
+                cmask[idx] = True
+                ccap[idx] = k
+        stay = prev & cmask
+        p[stay] = x[stay]  # resting nodes keep their place (static friction)
+        self._cmask, self._nu, self._ccap = cmask, nu, ccap
+        self._project_capsule_contacts(p)
+        self._stick = cmask.copy()
+        self._slid = np.zeros(N, dtype=bool)
+        wk = self._w.copy()
+        wk[cmask] = 0.0
+        self._wk = wk
+        self._contact_N = np.zeros(N)
+
+    def _project_capsule_contacts(self, p: NDArray[np.float64], idx: NDArray[np.intp] | None = None) -> None:
+        """Put contact nodes (all, or ``idx``) on their capsule's contact surface and refresh ν."""
+        if idx is None:
+            idx = np.nonzero(self._cmask)[0]
+        if not len(idx):
+            return
+        for k in np.unique(self._ccap[idx]):
+            a, ab, ab2, R = self._cap_axes[int(k)]
+            sel = idx[self._ccap[idx] == k]
+            t = np.clip((p[sel] - a) @ ab / ab2, 0.0, 1.0)
+            c = a + t[:, None] * ab
+            dv = p[sel] - c
+            dist = np.maximum(np.linalg.norm(dv, axis=1), 1e-12)
+            nrm = dv / dist[:, None]
+            self._nu[sel] = nrm
+            p[sel] = c + (R + self._radius[sel])[:, None] * nrm
+
+    def _contact_forces(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64],
+                        idx: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Bar reaction on contact nodes ``idx`` from the segment tensions, gravity (and the free
+        anchor's external force): normal N (K,) [N] (> 0 while the wire presses on the bar), the
+        tangential force F_t (K, 3) [N] that static friction must cancel, and the tangential
+        stiffness k (K,) [N/m] of the node's two segments (axial EA/r, transverse T/l)."""
+        d = p[1:] - p[:-1]
+        ln = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
+        T = np.maximum(self._mu, 0.0) / (h * h)
+        n = d / ln[:, None]
+        tn = T[:, None] * n  # T_k n_k (N-1, 3)
+        F = np.zeros((len(idx), 3))
+        has_out = idx < len(p) - 1
+        F[has_out] += tn[idx[has_out]]
+        has_in = idx > 0
+        F[has_in] -= tn[idx[has_in] - 1]
+        mass = self._m[idx].copy()
+        last = idx == len(p) - 1
+        if last.any() and self._free_anchor:
+            mass[last] += self.params.anchor_mass_kg
+            F[last] += f_ext
+        F[:, 2] -= mass * self.params.gravity_mps2
+        nu = self._nu[idx]
+        fn = np.einsum("ij,ij->i", F, nu)
+        Ft = F - fn[:, None] * nu
+        ft = np.linalg.norm(Ft, axis=1)
+        sdir = Ft / np.maximum(ft, 1e-15)[:, None]
+        # stiffness of the wire on either side up to the next node that does not move (pin, exit,
+        # kinematic anchor): EA / L for the axial part, T / l for the transverse part
+        EA = self.params.axial_stiffness_n
+        cum = np.concatenate([[0.0], np.cumsum(self._rest)])
+        fixed = np.nonzero(self._wk == 0.0)[0]
+        j = np.searchsorted(fixed, idx)
+        prev = np.where(j > 0, fixed[np.maximum(j - 1, 0)], 0)
+        j2 = np.searchsorted(fixed, idx, side="right")
+        nxt = np.where(j2 < len(fixed), fixed[np.minimum(j2, len(fixed) - 1)], len(p) - 1)
+        L_in = np.maximum(cum[idx] - cum[prev], 1e-6)
+        L_out = np.maximum(cum[nxt] - cum[idx], 1e-6)
+        k = np.zeros(len(idx))
+        for sel, seg, L in ((has_out, idx[has_out], L_out[has_out]), (has_in, idx[has_in] - 1, L_in[has_in])):
+            c2 = np.einsum("ij,ij->i", n[seg], sdir[sel]) ** 2
+            k[sel] += EA / L * c2 + T[seg] / ln[seg] * (1.0 - c2)
+        return -fn, Ft, k
+
+    def _capsule_friction(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64]) -> bool:
+        """Coulomb's law on the pinned contact nodes after a chain solve; returns whether any moved.
+
+        A node the wire pulls off the bar (N ≤ 0) becomes free. A pinned node whose tangential
+        force exceeds μ N (μ_s when it was at rest, μ_d while sliding) slides along that force by
+        (|F_t| − μ_d N) / k (half of it: neighbours slide too), at most a quarter segment per pass,
+        and stays pinned at its new place. A run of pinned nodes therefore holds tension ratios up
+        to ≈ e^{μ θ} across its wrap angle θ (the capstan) and slips beyond.
+        """
+        idx = np.nonzero(self._cmask)[0]
+        if not len(idx):
+            return False
+        P = self.params
+        N, Ft, k = self._contact_forces(p, h, f_ext, idx)
+        self._contact_N[idx] = np.maximum(N, 0.0)
+        lift = N <= 0.0
+        mu = np.where(self._sliding[idx] | self._slid[idx], P.friction_dynamic, P.friction_static)
+        ft = np.linalg.norm(Ft, axis=1)
+        slip = ~lift & (ft > mu * N)
+        if not lift.any() and not slip.any():
+            return False
+        if lift.any():
+            free = idx[lift]
+            self._cmask[free] = False
+            self._stick[free] = False
+            self._nu[free] = 0.0
+            self._ccap[free] = -1
+            self._contact_N[free] = 0.0
+            self._wk[free] = self._w[free]
+        moved_runs = self._slide_capstan_runs(p, h) if not lift.any() else np.zeros(0, dtype=np.intp)
+        if len(moved_runs):
+            slip &= ~np.isin(idx, moved_runs)
+        if slip.any():
+            js = idx[slip]
+            ds = 0.5 * (ft[slip] - P.friction_dynamic * N[slip]) / np.maximum(k[slip], 1e-9)
+            ds = np.minimum(ds, 0.25 * self._rest[np.minimum(js, len(self._rest) - 1)])
+            p[js] += (ds / np.maximum(ft[slip], 1e-15))[:, None] * Ft[slip]
+            self._project_capsule_contacts(p, js)
+            self._slid[js] = True
+        return bool(lift.any() or slip.any() or len(moved_runs))
+
+    def _slide_capstan_runs(self, p: NDArray[np.float64], h: float) -> NDArray[np.intp]:
+        """Capstan law on every run a..b of pinned nodes on one capsule: with T_A, T_B the tensions
+        entering and leaving it and θ the angle the wire turns through over the run, the run holds
+        while T_B ≤ e^{μ θ} T_A and T_A ≤ e^{μ θ} T_B (μ_s at rest, μ_d sliding). Otherwise the whole
+        run slides along its own path toward the tighter side by δ, chosen from the two legs'
+        stiffness EA / L so that the ratio comes back to e^{μ_d θ} (at most half a segment a pass).
+        Returns the nodes moved."""
+        idx = np.nonzero(self._cmask)[0]
+        N = len(p)
+        if len(idx) < 2:
+            return np.zeros(0, dtype=np.intp)
+        P = self.params
+        EA = P.axial_stiffness_n
+        T = np.maximum(self._mu, 0.0) / (h * h)
+        br = np.nonzero((np.diff(idx) > 1) | (np.diff(self._ccap[idx]) != 0))[0]
+        starts = np.concatenate([[idx[0]], idx[br + 1]])
+        ends = np.concatenate([idx[br], [idx[-1]]])
+        cum = np.concatenate([[0.0], np.cumsum(self._rest)])
+        fixed = np.nonzero(self._wk == 0.0)[0]
+        moved: list[NDArray[np.intp]] = []
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            if a < 1 or b > N - 2 or b - a < 1:
+                continue
+            seg = p[a : b + 2] - p[a - 1 : b + 1]  # segments a-1 .. b
+            sl = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+            nn = seg / np.maximum(sl, 1e-12)[:, None]
+            theta = float(np.arccos(np.clip(np.einsum("ij,ij->i", nn[:-1], nn[1:]), -1.0, 1.0)).sum())
+            TA, TB = float(T[a - 1]), float(T[b])
+            sliding = bool(self._sliding[a : b + 1].any() or self._slid[a : b + 1].any())
+            bs = math.exp((P.friction_dynamic if sliding else P.friction_static) * theta)
+            bd = math.exp(P.friction_dynamic * theta)
+            if TB <= bs * TA and TA <= bs * TB:
+                continue
+            before = fixed[fixed < a]
+            after = fixed[fixed > b]
+            LA = cum[a] - cum[int(before[-1]) if len(before) else 0]
+            LB = (cum[int(after[0])] if len(after) else cum[-1]) - cum[b]
+            kA, kB = EA / max(LA, 1e-6), EA / max(LB, 1e-6)
+            if TB > bs * TA:
+                delta = (TB - bd * TA) / (kB + bd * kA)  # toward b (the anchor side)
+            else:
+                delta = -(TA - bd * TB) / (kA + bd * kB)  # toward a (the exit side)
+            lim = 0.5 * float(sl.min())
+            delta = max(-lim, min(lim, delta))
+            s = np.concatenate([[0.0], np.cumsum(sl)])
+            path = p[a - 1 : b + 2].copy()
+            tgt = s[1:-1] + delta
+            p[a : b + 1] = np.stack([np.interp(tgt, s, path[:, c]) for c in range(3)], axis=1)
+            run = np.arange(a, b + 1)
+            self._project_capsule_contacts(p, run)
+            self._slid[run] = True
+            moved.append(run)
+        return np.concatenate(moved) if moved else np.zeros(0, dtype=np.intp)
 
     # ------------------------------------------------------------------ contacts
     def _collide(self, p: NDArray[np.float64], x_start: NDArray[np.float64], friction: bool) -> None:
@@ -589,18 +821,18 @@ class Wire:
         dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
         self._near_mask[near[dist < R + self.params.self_contact_margin_m]] = True
         pen = R + self._radius[near] - dist
-        m = (pen > 0.0) & dyn[near]
+        m = (pen > 0.0) & dyn[near] & ~self._cmask[near]  # contact nodes are handled in the chain solve
         if m.any():
             hit = near[m]
             nrm = self._normals(dv[m], dist[m], ab)
-            p[hit] += pen[m, None] * nrm
-            if friction:
-                self._apply_friction(p, x_start, hit, nrm, pen[m])
+            p[hit] += pen[m, None] * nrm  # frictionless: capsule friction is Coulomb's law on the pinned nodes
         # segment interiors (a segment bridging over the bar with both nodes outside): both
         # endpoints must then lie within R + segment length of the axis
         close = np.zeros(len(p), dtype=bool)
         close[near[dist < R + seg_max + r_max]] = True
-        si = np.nonzero(close[:-1] & close[1:])[0]
+        # a chord between two nodes resting on the bar is the discretised wrap itself, not a bridge
+        on = self._cmask
+        si = np.nonzero(close[:-1] & close[1:] & ~(on[:-1] & on[1:]))[0]
         if not len(si):
             return
         p0, p1 = p[si], p[si + 1]
@@ -616,7 +848,7 @@ class Wire:
             return
         si, s, dv, dist, pen = si[m], s[m], dv[m], dist[m], pen[m]
         nrm = self._normals(dv, dist, ab)
-        w0, w1 = self._w[si], self._w[si + 1]
+        w0, w1 = self._wk[si], self._wk[si + 1]
         den = (1 - s) ** 2 * w0 + s**2 * w1
         lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
         acc = np.zeros((len(p), 3))
@@ -627,12 +859,6 @@ class Wire:
         np.add.at(cnt, si + 1, 1.0)
         sel = cnt > 0
         p[sel] += acc[sel] / cnt[sel, None]
-        if friction:  # Coulomb friction on both nodes of a segment touching the bar mid-span
-            nodes = np.concatenate([si, si + 1])
-            depth = np.concatenate([(1 - s) * pen, s * pen])
-            nrm2 = np.vstack([nrm, nrm])
-            keep = self._w[nodes] > 0
-            self._apply_friction(p, x_start, nodes[keep], nrm2[keep], depth[keep])
 
     @staticmethod
     def _normals(dv: NDArray[np.float64], dist: NDArray[np.float64], axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -695,7 +921,7 @@ class Wire:
 
     def _self_contact(self, p: NDArray[np.float64]) -> None:
         P = self.params
-        w = self._w
+        w = self._wk
         M = len(p) - 1
         seg_ids = np.nonzero(self._near_mask[:-1] | self._near_mask[1:])[0]
         if M >= 3 and len(seg_ids) >= 3:
@@ -745,7 +971,7 @@ class Wire:
                         np.add.at(p, k + 1, -(t * w1 * lam)[:, None] * nrm)
 
     def _push_segments(self, p, i, j, thick: float) -> None:
-        w = self._w
+        w = self._wk
         s, t = closest_points_segments(p[i], p[i + 1], p[j], p[j + 1])
         cp = p[i] + s[:, None] * (p[i + 1] - p[i])
         cq = p[j] + t[:, None] * (p[j + 1] - p[j])
