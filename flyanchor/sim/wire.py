@@ -196,6 +196,7 @@ class WireParams(BaseModel):
     anchor_radius_m: float = Field(0.01, gt=0.0, le=0.3, description="Contact radius of the anchor node against primitives [m].")
     anchor_mass_kg: float = Field(0.092, gt=0.0, le=100.0, description="Mass of the free anchor end (Tello 87 g + 5 g hook) [kg]; used only in free mode.")
     capsule_contact_gap_m: float = Field(0.001, ge=0.0, le=0.05, description="A node whose predicted position is within this gap of a capsule's (bar's) surface is a contact node for the substep: it moves in the surface's tangent plane inside the chain solve, and sticks or slides by Coulomb's law [m].")
+    friction_tolerance_n: float = Field(0.01, ge=0.0, le=10.0, description="Force by which a contact node (or run) must exceed its friction cone before it slides [N] (keeps the solver from chasing micro-slips).")
     friction_passes: int = Field(3, ge=0, le=20, description="Coulomb passes (lift-off, slide, re-solve) on the bar contacts after each chain solve.")
     substeps: int = Field(4, ge=1, le=100, description="XPBD substeps per call of Wire.step.")
     iterations: int = Field(2, ge=1, le=20, description="Chain-solve + contact iterations per substep.")
@@ -486,7 +487,7 @@ class Wire:
                 while res > 1e-4 * self.l_seg and extra < 8:
                     res = self._solve_chain(p, h)
                     extra += 1
-            for _ in range(P.friction_passes):
+            for _ in range(P.friction_passes if last else 1):
                 if not self._capsule_friction(p, h, f_ext):
                     break
                 self._solve_chain(p, h)  # nodes lifted off or slid: solve again with the new pins
@@ -605,7 +606,20 @@ class Wire:
             t = np.clip((p - a) @ ab / ab2, 0.0, 1.0)
             dv = p - (a + t[:, None] * ab)
             dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
-            m = dyn & ~cmask & (dist < Rc - r_wire + self._radius + gap) & (dist > 1e-9)
+            reach = Rc - r_wire + self._radius + gap
+            m = dyn & ~cmask & (dist < reach)
+            # a fast node whose motion x → p passes through the bar is caught too (no tunnelling)
+            far = np.nonzero(dyn & ~cmask & ~m)[0]
+            if len(far):
+                mid = 0.5 * (x[far] + p[far])
+                half = 0.5 * np.linalg.norm(p[far] - x[far], axis=1)
+                tm = np.clip((mid - a) @ ab / ab2, 0.0, 1.0)
+                cand = far[np.linalg.norm(mid - (a + tm[:, None] * ab), axis=1) < reach[far] + half]
+                if len(cand):
+                    s_, t_ = closest_points_segments(x[cand], p[cand], np.broadcast_to(a, (len(cand), 3)),
+                                                     np.broadcast_to(c.p1_world, (len(cand), 3)))
+                    q = x[cand] + s_[:, None] * (p[cand] - x[cand]) - (a + t_[:, None] * ab)
+                    m[cand[np.linalg.norm(q, axis=1) < reach[cand]]] = True
             if m.any():
                 idx = np.nonzero(m)[0]
                 cmask[idx] = True
@@ -613,7 +627,7 @@ class Wire:
         stay = prev & cmask
         p[stay] = x[stay]  # resting nodes keep their place (static friction)
         self._cmask, self._nu, self._ccap = cmask, nu, ccap
-        self._project_capsule_contacts(p)
+        self._project_capsule_contacts(p, x_side=x)
         self._stick = cmask.copy()
         self._slid = np.zeros(N, dtype=bool)
         wk = self._w.copy()
@@ -621,8 +635,12 @@ class Wire:
         self._wk = wk
         self._contact_N = np.zeros(N)
 
-    def _project_capsule_contacts(self, p: NDArray[np.float64], idx: NDArray[np.intp] | None = None) -> None:
-        """Put contact nodes (all, or ``idx``) on their capsule's contact surface and refresh ν."""
+    def _project_capsule_contacts(self, p: NDArray[np.float64], idx: NDArray[np.intp] | None = None,
+                                  x_side: NDArray[np.float64] | None = None) -> None:
+        """Put contact nodes (all, or ``idx``) on their capsule's contact surface and refresh ν.
+
+        ``x_side`` (N, 3): positions at the substep start; a node predicted deep inside the bar
+        (closer than half its radius to the axis) leaves on the side it came from, never through."""
         if idx is None:
             idx = np.nonzero(self._cmask)[0]
         if not len(idx):
@@ -633,7 +651,17 @@ class Wire:
             t = np.clip((p[sel] - a) @ ab / ab2, 0.0, 1.0)
             c = a + t[:, None] * ab
             dv = p[sel] - c
-            dist = np.maximum(np.linalg.norm(dv, axis=1), 1e-12)
+            dist = np.linalg.norm(dv, axis=1)
+            if x_side is not None:
+                tx0 = np.clip((x_side[sel] - a) @ ab / ab2, 0.0, 1.0)
+                dvx = x_side[sel] - (a + tx0[:, None] * ab)
+                # deep inside, or on the far side of where it came from: it leaves on its own side
+                deep = (dist < 0.5 * R) | (np.einsum("ij,ij->i", dv, dvx) < 0.0)
+                if deep.any():
+                    tx = np.clip((x_side[sel[deep]] - a) @ ab / ab2, 0.0, 1.0)
+                    dv[deep] = x_side[sel[deep]] - (a + tx[:, None] * ab)
+                    dist[deep] = np.linalg.norm(dv[deep], axis=1)
+            dist = np.maximum(dist, 1e-12)
             nrm = dv / dist[:, None]
             self._nu[sel] = nrm
             p[sel] = c + (R + self._radius[sel])[:, None] * nrm
@@ -700,7 +728,7 @@ class Wire:
         lift = N <= 0.0
         mu = np.where(self._sliding[idx] | self._slid[idx], P.friction_dynamic, P.friction_static)
         ft = np.linalg.norm(Ft, axis=1)
-        slip = ~lift & (ft > mu * N)
+        slip = ~lift & (ft > mu * N + self.params.friction_tolerance_n)
         if not lift.any() and not slip.any():
             return False
         if lift.any():
@@ -754,7 +782,8 @@ class Wire:
             sliding = bool(self._sliding[a : b + 1].any() or self._slid[a : b + 1].any())
             bs = math.exp((P.friction_dynamic if sliding else P.friction_static) * theta)
             bd = math.exp(P.friction_dynamic * theta)
-            if TB <= bs * TA and TA <= bs * TB:
+            tol = P.friction_tolerance_n
+            if TB <= bs * TA + tol and TA <= bs * TB + tol:
                 continue
             before = fixed[fixed < a]
             after = fixed[fixed > b]
@@ -1042,13 +1071,13 @@ def measure_wire_steps_per_s(
     wires = []
     for k in range(n_wires):
         y = 0.5 * k
-        bar = Capsule(np.array([-1.0, y - 0.5, 1.5]), np.array([1.0, y - 0.5, 1.5]), 0.02)
+        bar = Capsule(np.array([0.0, y - 1.0, 1.5]), np.array([0.0, y, 1.5]), 0.02)  # along y
         pe = np.array([1.0, y - 0.5, 0.3])
         pa = np.array([-0.6, y - 0.5, 0.2])
-        nodes = np.vstack([
-            np.linspace(pe, [0.0, y - 0.5, 1.53], n_nodes // 2, endpoint=False),
-            np.linspace([0.0, y - 0.5, 1.53], pa, n_nodes - n_nodes // 2),
-        ])
+        # over the bar (across it), resampled to the rest length so that it starts unstretched
+        fine = np.vstack([np.linspace(pe, [0.03, y - 0.5, 1.535], 200), np.linspace([-0.03, y - 0.5, 1.535], pa, 200)])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+        nodes = np.stack([np.interp(np.linspace(0.0, s[-1], n_nodes), s, fine[:, c]) for c in range(3)], axis=1)
         L = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
         wires.append(Wire(n_nodes, P, pe, pa, paid_out_m=L, nodes_world=nodes, obstacles=[bar, Plane()]))
     for wi in wires:  # warm-up
