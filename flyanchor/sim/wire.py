@@ -196,6 +196,9 @@ class WireParams(BaseModel):
     anchor_radius_m: float = Field(0.01, gt=0.0, le=0.3, description="Contact radius of the anchor node against primitives [m].")
     anchor_mass_kg: float = Field(0.092, gt=0.0, le=100.0, description="Mass of the free anchor end (Tello 87 g + 5 g hook) [kg]; used only in free mode.")
     capsule_contact_gap_m: float = Field(0.001, ge=0.0, le=0.05, description="A node whose predicted position is within this gap of a capsule's (bar's) surface is a contact node for the substep: it moves in the surface's tangent plane inside the chain solve, and sticks or slides by Coulomb's law [m].")
+    exit_free_length_m: float = Field(0.05, ge=0.0, le=1.0, description="Wire next to the winch exit that collides with nothing: it runs inside the exit's fairlead [m].")
+    sleep_after_s: float = Field(0.2, ge=0.0, le=60.0, description="A wire whose nodes have all been slower than sleep_speed_mps for this long, with both ends and the paid-out length still, sleeps until something moves [s] (0: never).")
+    sleep_speed_mps: float = Field(0.002, ge=0.0, le=1.0, description="Node speed below which a wire counts as at rest [m/s].")
     friction_tolerance_n: float = Field(0.01, ge=0.0, le=10.0, description="Force by which a contact node (or run) must exceed its friction cone before it slides [N] (keeps the solver from chasing micro-slips).")
     friction_passes: int = Field(3, ge=0, le=20, description="Coulomb passes (lift-off, slide, re-solve) on the bar contacts after each chain solve.")
     substeps: int = Field(4, ge=1, le=100, description="XPBD substeps per call of Wire.step.")
@@ -302,6 +305,8 @@ class Wire:
         self.force_on_exit_world = np.zeros(3)
         self.force_on_anchor_world = np.zeros(3)
         self.time_s = 0.0
+        self._rest_time = 0.0  # how long the wire has been at rest with still ends [s]
+        self._last_h = 1.0
         self._update_masses()
 
     # ------------------------------------------------------------------ state
@@ -338,7 +343,7 @@ class Wire:
     @property
     def segment_tensions_n(self) -> NDArray[np.float64]:
         """Tension (N-1,) [N] of every segment after the last substep (0 for slack segments)."""
-        h = self._last_h if hasattr(self, "_last_h") else 1.0
+        h = self._last_h
         return np.maximum(self._mu, 0.0) / (h * h)
 
     def length_m(self) -> float:
@@ -436,6 +441,9 @@ class Wire:
         L0 = self.paid_out_m
         L1 = L0 if paid_out_m is None else check_positive("paid_out_m", paid_out_m, allow_zero=True)
         pe0, pa0 = self._x[0].copy(), self._x[-1].copy()
+        if self._can_sleep(h_out, pe1, pa1, L1 - L0, free):
+            self.time_s += h_out
+            return
         ns = self.params.substeps
         h = h_out / ns
         self._last_h = h
@@ -462,6 +470,29 @@ class Wire:
         self.force_on_anchor_world = f_anchor / ns
         self.time_s += h_out
 
+    def _can_sleep(self, dt: float, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dL: float, free: bool) -> bool:
+        """Sleeping (as rigid-body engines do): a wire at rest whose two kinematic ends and paid-out
+        length stay put keeps its state, velocities and tensions instead of being re-solved; after
+        ``sleep_after_s`` of every node slower than ``sleep_speed_mps``. Any motion wakes it."""
+        P = self.params
+        if P.sleep_after_s <= 0.0 or free:
+            self._rest_time = 0.0
+            return False
+        still = (abs(dL) < 1e-9 and float(np.abs(pe1 - self._x[0]).max()) < 1e-7
+                 and float(np.abs(pa1 - self._x[-1]).max()) < 1e-7)
+        if not still:
+            self._rest_time = 0.0
+            return False
+        if self._rest_time >= P.sleep_after_s:
+            return True
+        self._rest_time = self._rest_time + dt if float(np.abs(self._v).max()) < P.sleep_speed_mps else 0.0
+        return False
+
+    @property
+    def sleeping(self) -> bool:
+        """Whether the last :meth:`step` kept the wire asleep (at rest, ends still)."""
+        return self._rest_time >= self.params.sleep_after_s > 0.0
+
     def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
         P = self.params
         x, v, w = self._x, self._v, self._w
@@ -485,8 +516,11 @@ class Wire:
                 # extra Newton steps only when the chain is far from converged (a wire snapping taut)
                 extra = 0
                 while res > 1e-4 * self.l_seg and extra < 8:
-                    res = self._solve_chain(p, h)
+                    res_new = self._solve_chain(p, h)
                     extra += 1
+                    if res_new > 0.5 * res:  # not converging (contacts fight it): leave it to the next substep
+                        break
+                    res = res_new
             for _ in range(P.friction_passes if last else 1):
                 if not self._capsule_friction(p, h, f_ext):
                     break
@@ -591,9 +625,12 @@ class Wire:
         if len(self._sliding) != N:
             self._sliding = np.zeros(N, dtype=bool)
         dyn = self._w > 0
+        if self.params.exit_free_length_m > 0.0:  # inside the fairlead
+            dyn = dyn & (np.concatenate([[0.0], np.cumsum(self._rest)]) > self.params.exit_free_length_m)
+        self._dyn_contact = dyn
         gap = self.params.capsule_contact_gap_m
         r_wire = 0.5 * self.params.diameter_m
-        self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []
+        self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []  # (a, ab, |ab|², R_c - r)
         for c in self.obstacles:
             if not isinstance(c, Capsule):
                 continue
@@ -646,8 +683,9 @@ class Wire:
         if not len(idx):
             return
         for k in np.unique(self._ccap[idx]):
-            a, ab, ab2, R = self._cap_axes[int(k)]
+            surf = self._cap_axes[int(k)]
             sel = idx[self._ccap[idx] == k]
+            a, ab, ab2, R = surf
             t = np.clip((p[sel] - a) @ ab / ab2, 0.0, 1.0)
             c = a + t[:, None] * ab
             dv = p[sel] - c
@@ -808,7 +846,7 @@ class Wire:
 
     # ------------------------------------------------------------------ contacts
     def _collide(self, p: NDArray[np.float64], x_start: NDArray[np.float64], friction: bool) -> None:
-        dyn = self._w > 0
+        dyn = self._dyn_contact & (self._w > 0)
         self._near_mask = np.zeros(len(p), dtype=bool)
         for prim in self.obstacles:
             if isinstance(prim, Capsule):

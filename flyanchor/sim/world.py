@@ -60,7 +60,7 @@ class SimWorldConfig(BaseModel):
 
     wire_every: int = Field(1, ge=1, description="physics steps per wire/winch step [-] (wire dt = wire_every × timestep). The wire's pull on a 92 g drone is coupled explicitly: stability needs (EA / L)·dt² / m_drone < 1, so keep 1 unless the wires are long and soft")
     wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
-    wire_segment_m: float = Field(0.05, gt=0.0, le=0.5, description="wire segment length at start [m]")
+    wire_segment_m: float = Field(0.02, gt=0.0, le=0.5, description="wire segment length at start [m]; ≲ the bar radius, so that a wrap has enough contact nodes for its friction (the cost hardly depends on the node count)")
     initial_slack_m: float = Field(0.3, ge=0.0, description="wire paid out beyond the exit→anchor distance at start [m]")
     render_wires: bool = Field(True, description="draw the wires into the D455 images (thin capsules)")
     wire_render_radius_m: float = Field(0.002, gt=0.0, description="radius the wires are drawn with [m]")
@@ -183,10 +183,14 @@ class SimWorld:
         for i, exit_name in enumerate(self.exit_names):
             pe = self._p_exit(i)
             pa = self._p_anchor(i)
-            L = float(np.linalg.norm(pa - pe)) + self.config.initial_slack_m
+            route = self._initial_wire_route(pe, pa)
+            L = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) + self.config.initial_slack_m
             n = max(3, int(math.ceil(L / self.config.wire_segment_m)) + 1)
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
+            nodes = np.stack([np.interp(np.linspace(0.0, s[-1], n), s, route[:, k]) for k in range(3)], axis=1)
             self.winches.append(Winch(WinchParams(), paid_out_m=L))
-            self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L, obstacles=self.obstacles))
+            self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L,
+                                   nodes_world=nodes, obstacles=self.obstacles))
         self._docked = [True] * len(self.drones)
         self.servers: list = []
         self._t265_drift = np.zeros(3)
@@ -206,6 +210,24 @@ class SimWorld:
             used.add(name)
             names.append(name)
         return names
+
+    def _initial_wire_route(self, pe: NDArray[np.float64], pa: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Polyline (3 or 2, 3) [m; world] from the exit over CubiX's edge down to the docked anchor,
+        outside CubiX's box (a straight line from a top exit to a side helipad cuts through it)."""
+        c = self.data.geom_xpos[self.index.cubix_geom_id]
+        R = self.data.geom_xmat[self.index.cubix_geom_id].reshape(3, 3)
+        hs = self._cubix_half
+        a_l = (pa - c) @ R
+        e_l = (pe - c) @ R
+        over = np.abs(a_l[:2]) - hs[:2]
+        k = int(np.argmax(over))  # the side face the anchor is outside of
+        if over[k] <= 0.0:
+            return np.vstack([pe, pa])
+        up = e_l.copy()
+        up[2] = max(e_l[2], hs[2]) + 0.01  # out of the top face through the fairlead
+        q = up.copy()
+        q[k] = math.copysign(hs[k] + 0.01, a_l[k])  # over the edge
+        return np.vstack([pe, c + R @ up, c + R @ q, pa])
 
     def _p_exit(self, i: int) -> NDArray[np.float64]:
         return self.data.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
