@@ -86,3 +86,23 @@ def test_djitellopy_flies_a_simulated_drone_over_udp() -> None:
     finally:
         stop.set()
         w.close()
+
+
+@pytest.mark.parametrize("scene", ["cliff", "tree", "four_frames"])
+def test_wires_collide_with_every_target_bar_of_the_scene(scene: str) -> None:
+    """Every target bar / branch of the scene is a capsule the wires collide with, at its true place."""
+    from flyanchor.sim.scenario import target_capsules
+    from flyanchor.sim.wire import Capsule
+
+    w = SimWorld(scene, 0)
+    try:
+        caps = [o for o in w.wires[0].obstacles if isinstance(o, Capsule)]
+        targets = target_capsules(w.scenario)
+        assert targets
+        for t in targets:
+            mid = 0.5 * (np.array(t.p0_world) + np.array(t.p1_world))
+            match = [c for c in caps if np.linalg.norm(0.5 * (c.p0_world + c.p1_world) - mid) < 1e-6]
+            assert match, f"{t.name} is not a wire obstacle"
+            assert match[0].radius_m == pytest.approx(t.radius_m)
+    finally:
+        w.close()

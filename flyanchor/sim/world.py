@@ -98,16 +98,16 @@ def _obstacles_from_model(model: mujoco.MjModel, data: mujoco.MjData, group: int
     for g in range(model.ngeom):
         if model.geom_group[g] != group or model.geom_bodyid[g] != 0:
             continue
-        t = model.geom_type[g]
+        t = int(model.geom_type[g])  # numpy ints do not compare equal to mjtGeom members inside `in`
         p = data.geom_xpos[g].copy()
         R = data.geom_xmat[g].reshape(3, 3).copy()
         size = model.geom_size[g]
-        if t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+        if t in (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER)):
             half = float(size[1]) * R[:, 2]
             out.append(Capsule(p - half, p + half, float(size[0])))
-        elif t == mujoco.mjtGeom.mjGEOM_BOX:
+        elif t == int(mujoco.mjtGeom.mjGEOM_BOX):
             out.append(Box(p, R, size[:3].copy()))
-        elif t == mujoco.mjtGeom.mjGEOM_PLANE:
+        elif t == int(mujoco.mjtGeom.mjGEOM_PLANE):
             n = R[:, 2]
             out.append(Plane(n, float(n @ p)))
     return out
