@@ -48,6 +48,29 @@ winches:
     - {name: exit_top_2, xyz: [0.12, -0.12, 0.15]}
     - {name: exit_top_3, xyz: [-0.12, -0.12, 0.15]}
 
+# --- used by `flyanchor run --hardware` only (check-hardware ignores them) ---------------------------
+# Pan-tilt head of the D455: pan about CubiX z, then tilt about the panned -y axis (positive = up), both
+# through pivot_xyz. CubiX's head protocol is not public: backend names a driver registered with
+# flyanchor.hardware.backends.register_device_backend("head", NAME, factory) or the
+# 'flyanchor.head_backends' entry point; none ships with flyanchor (see flyanchor/hardware/README.md).
+head:
+  backend: cubix
+  pivot_xyz: [0.0, 0.0, 0.32]      # pan/tilt axes intersection [m; cubix]
+  pan_limits_deg: [-170, 170]      # [deg]
+  tilt_limits_deg: [-30, 80]       # [deg]
+
+# Helipads: manual = the operator unfolds them by hand before confirming (nothing is actuated);
+# any other name is a registered 'helipad_drive' back-end.
+helipad_drive:
+  backend: manual
+
+# CubiX's pose in the world: static = CubiX stands still at T_world_cubix (valid until it moves, i.e.
+# before the drive phase; the geofence is in this world frame); any other name is a registered
+# 'pose_source' back-end (a V-SLAM camera such as the paper's T265).
+pose_source:
+  backend: static
+  T_world_cubix: {xyz: [0.0, 0.0, 0.2], rpy_deg: [0.0, 0.0, 0.0]}
+
 limits:
   battery_min_pct: 30        # take-off refused below this [%]
   geofence_world:            # drones must stay inside [m; world]; leaving it lands everything

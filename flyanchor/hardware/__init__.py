@@ -10,6 +10,9 @@ typed protocols as the simulator.
 * :mod:`.config` — the hardware registry YAML (:class:`HardwareConfig`).
 * :mod:`.safety` — :class:`SafetyGuard`, geofence check.
 * :mod:`.cli` — ``flyanchor check-hardware CONFIG``.
+* :mod:`.rig` — :class:`HardwareRig`, the mission's ``Rig`` over these devices (imports the mission).
+* :mod:`.backends` — adapter points for CubiX's pan-tilt head, helipad drive and pose source.
+* :mod:`.mission` — ``flyanchor run --hardware CONFIG``: prompt, geofence, safe stop, report.
 
 pyrealsense2 and DJITelloPy are imported lazily, only by the real drivers.
 """

@@ -5,6 +5,9 @@ A YAML file (see ``config/hardware.example.yaml``) validated by :class:`Hardware
 value). Poses are ``T_cubix_<thing>``: the thing's frame in CubiX's body frame, given as ``xyz`` [m]
 plus exactly one of ``quat_xyzw`` (scipy order, unit norm) or ``rpy_deg`` (roll, pitch, yaw [deg];
 extrinsic x-y-z, i.e. ``Rotation.from_euler("xyz", rpy, degrees=True)``).
+
+The sections ``head``, ``helipad_drive`` and ``pose_source`` are optional here (``check-hardware``
+does not need them) and required by ``flyanchor run --hardware`` (:class:`flyanchor.hardware.rig.HardwareRig`).
 """
 
 from __future__ import annotations
@@ -30,8 +33,11 @@ __all__ = [
     "GeofenceViolation",
     "HardwareConfig",
     "HardwareLimits",
+    "HeadSettings",
+    "HelipadDriveSettings",
     "NetworkSettings",
     "Pose",
+    "PoseSourceSettings",
     "WinchExit",
     "WinchSettings",
     "load_hardware_config",
@@ -143,6 +149,70 @@ class WinchSettings(BaseModel):
         return v
 
 
+def _check_range(name: str, v: tuple[float, float], lo: float, hi: float) -> tuple[float, float]:
+    if not (all(math.isfinite(x) for x in v) and lo <= v[0] < v[1] <= hi):
+        raise ValueError(f"{name} must be finite, increasing and within [{lo:g}, {hi:g}], got {list(v)}")
+    return v
+
+
+class HeadSettings(BaseModel):
+    """CubiX's pan-tilt head carrying the D455 (used by ``flyanchor run --hardware``).
+
+    Kinematics: pan about CubiX's z axis, then tilt about the panned −y axis (positive = looking up),
+    both through ``pivot_xyz``; at zero pan/tilt the camera sits at ``camera.T_cubix_camera``.
+    """
+
+    model_config = _STRICT
+
+    backend: str = Field(min_length=1, description="head driver: a back-end registered under this name "
+                         "(none ships: CubiX's head protocol is not public, see flyanchor/hardware/README.md)")
+    pivot_xyz: tuple[float, float, float] = Field(description="intersection of the pan and tilt axes [m; CubiX body frame]")
+    pan_limits_deg: tuple[float, float] = Field((-170.0, 170.0), description="pan range [deg] about CubiX z from its +x")
+    tilt_limits_deg: tuple[float, float] = Field((-30.0, 80.0), description="tilt range [deg], positive = looking up")
+
+    @field_validator("pivot_xyz")
+    @classmethod
+    def _finite_pivot(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"must be finite, got {list(v)}")
+        return v
+
+    @field_validator("pan_limits_deg")
+    @classmethod
+    def _pan(cls, v: tuple[float, float]) -> tuple[float, float]:
+        return _check_range("pan_limits_deg", v, -180.0, 180.0)
+
+    @field_validator("tilt_limits_deg")
+    @classmethod
+    def _tilt(cls, v: tuple[float, float]) -> tuple[float, float]:
+        return _check_range("tilt_limits_deg", v, -90.0, 90.0)
+
+
+class HelipadDriveSettings(BaseModel):
+    """What folds CubiX's helipads out and in (used by ``flyanchor run --hardware``)."""
+
+    model_config = _STRICT
+
+    backend: str = Field(min_length=1, description="'manual' (the operator unfolds the helipads by hand before "
+                         "confirming; nothing is actuated) or a back-end registered under this name")
+
+
+class PoseSourceSettings(BaseModel):
+    """Where CubiX's pose ``T_world_cubix`` comes from (used by ``flyanchor run --hardware``)."""
+
+    model_config = _STRICT
+
+    backend: str = Field(min_length=1, description="'static' (CubiX stands still at T_world_cubix: valid until it "
+                         "moves, i.e. before the drive phase) or a V-SLAM back-end registered under this name")
+    T_world_cubix: Pose | None = Field(None, description="CubiX's body frame in the world [m] (required for 'static')")
+
+    @model_validator(mode="after")
+    def _static_needs_pose(self) -> "PoseSourceSettings":
+        if self.backend == "static" and self.T_world_cubix is None:
+            raise ValueError("backend 'static' needs T_world_cubix (xyz [m] and quat_xyzw or rpy_deg)")
+        return self
+
+
 class GeofenceViolation(ValueError):
     """A position lies outside the geofence."""
 
@@ -214,6 +284,9 @@ class HardwareConfig(BaseModel):
     winches: WinchSettings = Field(default_factory=WinchSettings)
     limits: HardwareLimits
     network: NetworkSettings = Field(default_factory=NetworkSettings)
+    head: HeadSettings | None = Field(None, description="pan-tilt head (needed by run --hardware, not by check-hardware)")
+    helipad_drive: HelipadDriveSettings | None = Field(None, description="helipad actuator (needed by run --hardware)")
+    pose_source: PoseSourceSettings | None = Field(None, description="CubiX's pose source (needed by run --hardware)")
 
     @model_validator(mode="after")
     def _cross_check(self) -> "HardwareConfig":

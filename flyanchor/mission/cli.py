@@ -1,73 +1,173 @@
-"""``flyanchor run``: the mission in the MuJoCo simulator, scored against its truth."""
+"""``flyanchor run`` and ``flyanchor eval``: the mission in the MuJoCo simulator, scored against its truth.
+
+* ``flyanchor run [SCENE|PATH] --seed N --out DIR [--detector yolo|oracle|PATH] [--link sim|udp]``
+  writes ``DIR/report.json``, the trajectory figures, ``DIR/recording.mcap`` (unless ``--no-record``)
+  and ``DIR/trace.npz``, with a live progress table (phase, each anchor's state).
+* ``flyanchor eval [SCENE|PATH] --seeds N --out FILE [--seed-start S]`` runs seeds S..S+N-1 and writes
+  the success rate, error statistics, failure reasons and every per-seed report.
+
+The work is done by :func:`flyanchor.mission.simrun.run_simulated_mission`.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
+from flyanchor.mission.simrun import LinkNotAvailable, check_link, resolve_detector_spec, run_simulated_mission
 
-def run_simulated_mission(scene: str, seed: int, *, detector: str = "oracle", camera_rate_hz: float | None = None,
-                          stack_config: str | None = None, progress=None) -> dict[str, Any]:  # noqa: ANN001
-    """Build the scene, run the mission on it, score it; returns the report dict."""
-    from flyanchor.config import load_stack_config
-    from flyanchor.mission.rig import SimRig
-    from flyanchor.mission.runner import MissionConfig, MissionRunner
-    from flyanchor.mission.score import TruthRecorder, score
-    from flyanchor.sim.world import SimWorld
+__all__ = ["LinkNotAvailable", "cmd_eval", "cmd_run", "recording_config_from_args", "register", "run_simulated_mission"]
 
-    stack = load_stack_config(stack_config)
-    world = SimWorld(scene, seed, camera_rate_hz=camera_rate_hz)
+
+def _fmt(v: Any, nd: int = 3, scale: float = 1.0) -> str:
+    return "-" if v is None else (f"{v * scale:.{nd}f}" if isinstance(v, float) else str(v))
+
+
+def recording_config_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`~flyanchor.mission.recorder.RecordingConfig` of ``--record-*`` options, or None for ``--no-record``."""
+    from flyanchor.mission.recorder import RecordingConfig
+
+    if getattr(args, "no_record", False):
+        return None
+    return RecordingConfig(camera_rate_hz=args.record_camera_hz, state_rate_hz=args.record_state_hz)
+
+
+def _checked_options(args: argparse.Namespace, console: Console) -> Any:
+    """Check ``--link``, ``--detector`` and the recording options before anything is built: the
+    recording config (None with ``--no-record``), or False after printing why they cannot run."""
     try:
-        rig = SimRig(world)
-        rec = TruthRecorder(world)
-        rig.on_wait.append(rec)
-        if detector == "oracle":
-            from flyanchor.detector.oracle import OracleDetector
+        check_link(args.link)
+        resolve_detector_spec(args.detector)
+        return recording_config_from_args(args)
+    except (ValueError, FileNotFoundError) as exc:
+        console.print(f"[red]{exc}[/red]", highlight=False)
+        return False
 
-            det = OracleDetector.from_scene(world.camera, world.data, world.index)
-        else:
-            from flyanchor.detector.onnx_detector import YoloOnnxDetector
 
-            det = YoloOnnxDetector(detector)
-        aims = [(2.0, 0.0, 1.4), (-2.0, 0.0, 1.4)] if len(world.drones) > 2 else [(2.0, 0.0, 1.4)]
-        runner = MissionRunner(rig, det, stack, MissionConfig(scan_aims_cubix=aims), progress=progress)
-        wall0 = time.perf_counter()
-        log = runner.run()
-        report = {"scenario": world.scenario.name, "seed": seed, "link": "sim", "detector": detector,
-                  "sim_time_s": world.t, "wall_time_s": time.perf_counter() - wall0, "failure": log["failure"],
-                  "phases": log["phases"]}
-        report.update(score(world, runner, log, rec))
-        return report
-    finally:
-        world.close()
+def _print_report(report: dict[str, Any], out: Path, console: Console) -> None:
+    from rich.table import Table
+
+    tt = Table(title="targets (error against truth)", title_justify="left")
+    for col in ("id", "label", "position [cm]", "axis [deg]", "radius [mm]"):
+        tt.add_column(col)
+    for t in report["targets"]:
+        tt.add_row(str(t["id"]), t["label"], _fmt(t["position_error_m"], 2, 100), _fmt(t["axis_error_deg"], 2),
+                   _fmt(t["radius_error_m"], 1, 1000))
+    console.print(tt)
+    at = Table(title="anchors", title_justify="left")
+    for col in ("anchor", "target", "tied", "wrap turns", "time to tie [s]", "RMSE tying [cm]", "max [cm]", "drone"):
+        at.add_column(col)
+    wires = {w["anchor"]: w for w in report["wires"]}
+    for a in report["anchors"]:
+        w = wires.get(a["id"], {})
+        at.add_row(str(a["id"]), _fmt(w.get("target")), _fmt(w.get("tied")), _fmt(w.get("wrap_turns"), 2),
+                   _fmt(w.get("time_to_tie_s"), 1), _fmt(a["position_rmse_m"], 2, 100), _fmt(a["max_error_m"], 2, 100),
+                   str(a.get("drone_mode", "-")))
+    console.print(at)
+    d = report["drive"]
+    console.print(f"drive: completed={d['completed']} displacement {_fmt(d['displacement_m'])} m, max tension "
+                  f"{_fmt(d['max_tension_n'], 1)} N, max paid out {_fmt(d.get('max_paid_out_m'), 2)} m")
+    verdict = "[green]SUCCESS[/green]" if report["success"] else f"[red]NOT SUCCESSFUL[/red] failure={report['failure']}"
+    console.print(f"{verdict}  sim {report['sim_time_s']:.1f} s, wall {report['wall_time_s']:.1f} s → {out / 'report.json'}")
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
+    from flyanchor.mission.progress import MissionProgress
+
+    if getattr(args, "hardware", None) is not None:  # the mission on real devices: flyanchor.hardware.mission
+        from flyanchor.hardware.mission import cmd_run_hardware
+
+        return cmd_run_hardware(args, console)
+    if args.scene is None:
+        args.scene = getattr(args, "scene_default", None) or "four_frames"
     out = Path(args.out)
-    report = run_simulated_mission(args.scene, args.seed, detector=args.detector, camera_rate_hz=args.camera_rate_hz,
-                                   stack_config=args.config, progress=lambda m: console.print(f"  {m}"))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n", encoding="utf-8")
-    for w in report["wires"]:
-        console.print(f"anchor {w['anchor']} → {w['truth']}: tied={w['tied']} wrap={w['wrap_turns']:.2f} "
-                      f"crossing={w['crossing']} at_target={w['anchor_at_target']}")
-    console.print(f"drive: rise {report['drive']['rise_m']:.3f} m, max tension {report['drive']['max_tension_n']:.1f} N")
-    verdict = "[green]SUCCESS[/green]" if report["success"] else f"[red]NOT TIED[/red] failure={report['failure']}"
-    console.print(f"{verdict}  sim {report['sim_time_s']:.1f} s, wall {report['wall_time_s']:.1f} s → {out / 'report.json'}")
+    record = _checked_options(args, console)
+    if record is False:
+        return 2
+    with MissionProgress(console, f"flyanchor run {args.scene} seed {args.seed} ({args.detector})") as display:
+        report = run_simulated_mission(args.scene, args.seed, detector=args.detector, link=args.link,
+                                       camera_rate_hz=args.camera_rate_hz, stack_config=args.config, out_dir=out,
+                                       record=record, figures=not args.no_figures, progress=display.message,
+                                       display=display)
+    _print_report(report, out, console)
+    files = report.get("outputs", {})
+    console.print(f"outputs in {out}: report.json, {', '.join(files.get('figures', []))}"
+                  f"{', ' + files['recording'] if files.get('recording') else ''}")
     return 0 if report["success"] else 1
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
-    p = sub.add_parser("run", help="the mission in the MuJoCo simulator (work in progress), scored against truth")
-    p.add_argument("scene", nargs="?", default="four_frames", help="scenario name or YAML path")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="out/run")
-    p.add_argument("--detector", default="oracle", help="'oracle' (simulation only) or a YOLO ONNX model path")
+def cmd_eval(args: argparse.Namespace, console: Console) -> int:
+    from flyanchor.mission.evaluate import evaluate, write_summary
+
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed_start < 0:
+        raise ValueError(f"--seed-start must be >= 0, got {args.seed_start}")
+    runs_dir = Path(args.runs_dir) if args.runs_dir else None
+    record = _checked_options(args, console)
+    if record is False:
+        return 2
+    record = record if runs_dir is not None else None
+
+    def run_one(seed: int) -> dict[str, Any]:
+        return run_simulated_mission(args.scene, seed, detector=args.detector, link=args.link,
+                                     camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
+                                     out_dir=None if runs_dir is None else runs_dir / f"seed_{seed}", record=record,
+                                     figures=runs_dir is not None)
+
+    def on_run(seed: int, r: dict[str, Any]) -> None:
+        tied = sum(bool(w["tied"]) for w in r["wires"])
+        console.print(f"seed {seed}: {'[green]ok[/green]' if r['success'] else '[red]failed[/red] ' + str(r['failure'])} "
+                      f"wires tied {tied}/{len(r['wires'])}, wall {r.get('wall_time_s', 0.0):.0f} s", highlight=False)
+
+    summary = evaluate(run_one, list(range(args.seed_start, args.seed_start + args.seeds)), on_run=on_run)
+    write_summary(summary, args.out)
+    pe, ae, rm = summary["target_position_error_m"], summary["target_axis_error_deg"], summary["anchor_position_rmse_m"]
+    console.print(f"success {summary['successes']}/{summary['n_runs']} ({summary['success_rate']:.0%}); wires tied "
+                  f"{summary['wires_tied']}/{summary['wires_total']}; target position error median {_fmt(pe['median'], 2, 100)} cm "
+                  f"(max {_fmt(pe['max'], 2, 100)}), axis median {_fmt(ae['median'], 2)}° (max {_fmt(ae['max'], 2)}); anchor "
+                  f"RMSE median {_fmt(rm['median'], 2, 100)} cm; max tension {_fmt(summary['max_tension_n']['max'], 1)} N "
+                  f"→ {args.out}", highlight=False)
+    for reason, n in summary["failure_reasons"].items():
+        console.print(f"  {n} × {reason}", highlight=False)
+    return 0 if summary["success_rate"] == 1.0 else 1
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    from flyanchor.mission.recorder import RecordingConfig
+
+    p.add_argument("scene", nargs="?", default="four_frames", help="scenario name (cliff, tree, four_frames) or YAML path")
+    p.add_argument("--detector", default="yolo", help="'yolo' (the shipped model), 'oracle' (simulation only) or a YOLO ONNX model path")
+    p.add_argument("--link", choices=("sim", "udp"), default="sim",
+                   help="drone link: 'sim' in-process lock-step (deterministic); 'udp' is not available yet")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
+    p.add_argument("--record-camera-hz", type=float, default=RecordingConfig().camera_rate_hz,
+                   help="RGB / depth / detections / clusters rate in the MCAP recording [Hz]")
+    p.add_argument("--record-state-hz", type=float, default=RecordingConfig().state_rate_hz,
+                   help="transforms, estimates vs truth and trace rate [Hz]")
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
+    p = sub.add_parser("run", help="the mission in the MuJoCo simulator, scored against truth → report, figures, MCAP")
+    _add_common(p)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/run", help="output folder (report.json, *.png, recording.mcap, trace.npz)")
+    p.add_argument("--no-record", action="store_true", help="do not write recording.mcap")
+    p.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    p.add_argument("--hardware", metavar="CONFIG", default=None,
+                   help="run on real devices with this hardware registry YAML instead of a scene (see config/hardware.example.yaml)")
+    p.add_argument("--yes", action="store_true", help="with --hardware: skip the confirmation prompt")
+    p.set_defaults(scene=None, scene_default=p.get_default("scene"))  # None: no scene given (excludes --hardware)
     p.set_defaults(func=cmd_run)
+    e = sub.add_parser("eval", help="the simulated mission over several seeds → success rate, error statistics, failures")
+    _add_common(e)
+    e.add_argument("--seeds", type=int, default=20, help="number of seeds")
+    e.add_argument("--seed-start", type=int, default=0, help="first seed")
+    e.add_argument("--out", default="out/eval.json", help="summary JSON file")
+    e.add_argument("--runs-dir", default=None, help="also write each seed's outputs (report, figures, recording) to DIR/seed_N")
+    e.add_argument("--no-record", action="store_true", help="with --runs-dir: no recording.mcap per seed")
+    e.set_defaults(func=cmd_eval)

@@ -51,6 +51,8 @@ class MissionConfig(BaseModel):
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
     drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
+    recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
+                                       "take-off fails the mission (it is reported, every drone lands) [s]")
 
 
 class PhaseFailure(RuntimeError):
@@ -144,11 +146,13 @@ class MissionRunner:
         cmd = a.pid.step(a.ekf.p_world, a.ekf.v_world, p_ref, a.ekf.yaw_world, self.dt)
         link.send_rc(*cmd.rc)
 
-    def _until(self, phase: str, cond: Callable[[], bool], active: list[Anchor], anchor: int | None = None) -> None:
+    def _until(self, phase: str, cond: Callable[[], bool], active: list[Anchor], anchor: int | None = None,
+               timeout_s: float | None = None) -> None:
         t0 = self.rig.time_s
+        timeout = self.config.phase_timeout_s if timeout_s is None else timeout_s
         while not cond():
-            if self.rig.time_s - t0 > self.config.phase_timeout_s:
-                raise PhaseFailure(phase, anchor, f"timeout after {self.config.phase_timeout_s:.0f} s")
+            if self.rig.time_s - t0 > timeout:
+                raise PhaseFailure(phase, anchor, f"timeout after {timeout:g} s")
             self._tick(active)
 
     # -------------------------------------------------------------------------------- phases
@@ -223,7 +227,14 @@ class MissionRunner:
             self._until("takeoff", lambda a=a: self.rig.drones[a.index].is_flying and
                         self.rig.drones[a.index].odometry().p_odom[2] >= self.config.hover_height_m * 0.9, [], a.index)
             a.state = "hold"
-            self._until("recognise", lambda a=a: a.ekf.initialized, [], a.index)
+            try:
+                self._until("recognise", lambda a=a: a.ekf.initialized, [], a.index, timeout_s=self.config.recognise_timeout_s)
+            except PhaseFailure as exc:
+                if exc.phase != "recognise":  # another anchor's or the rig's failure: keep its report
+                    raise
+                raise PhaseFailure("recognise", a.index, f"anchor {a.index} never recognised in the camera within "
+                                   f"{self.config.recognise_timeout_s:g} s after take-off "
+                                   f"({a.ekf.n_camera_rejected} camera fixes rejected by the gate)") from None
             n0 = a.ekf.n_camera_accepted
             self._until("reobserve", lambda a=a, n0=n0: a.ekf.n_camera_accepted - n0 >= self.config.reobserve_fixes
                         and float(np.linalg.norm(a.ekf.v_world)) < 0.05, [], a.index)

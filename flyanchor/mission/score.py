@@ -57,15 +57,24 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
     wires, anchors = [], []
     for a in runner.anchors:
         truth_p = np.array([p[a.index] for p in rec.p_world_drones]) if rec.p_world_drones else np.zeros((0, 3))
-        errs = []
+        errs, errs_all = [], []
         for t_est, p_est in a.estimates:
+            k = int(np.clip(np.searchsorted(times, t_est), 0, len(times) - 1)) if len(times) else 0
+            if not (len(times) and abs(times[k] - t_est) < 1e-6):
+                continue
+            err = float(np.linalg.norm(p_est - truth_p[k]))
+            errs_all.append(err)
             if a.t_tying_start is None or t_est < a.t_tying_start or (a.t_tying_done and t_est > a.t_tying_done):
                 continue
-            k = int(np.clip(np.searchsorted(times, t_est), 0, len(times) - 1)) if len(times) else 0
-            if len(times) and abs(times[k] - t_est) < 1e-6:
-                errs.append(float(np.linalg.norm(p_est - truth_p[k])))
-        e = np.asarray(errs) if errs else np.array([np.nan])
-        anchors.append({"id": a.index, "position_rmse_m": float(np.sqrt(np.mean(e**2))), "max_error_m": float(np.max(e))})
+            errs.append(err)
+        # RMSE / max while tying (the figure); None when the anchor never tied (e.g. never recognised).
+        e = np.asarray(errs)
+        e_all = np.asarray(errs_all)
+        anchors.append({"id": a.index, "position_rmse_m": float(np.sqrt(np.mean(e**2))) if e.size else None,
+                        "max_error_m": float(np.max(e)) if e.size else None,
+                        "flight_rmse_m": float(np.sqrt(np.mean(e_all**2))) if e_all.size else None,
+                        "state": a.state, "target": a.target_id, "recognised": bool(a.ekf.initialized),
+                        "camera_fixes": int(a.ekf.n_camera_accepted), "drone_mode": world.drones[a.index].mode})
         if a.target_id is None:
             continue
         g = match[a.target_id]

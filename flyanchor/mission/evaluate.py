@@ -1,0 +1,128 @@
+"""``flyanchor eval``: the simulated mission over several seeds → success rate, error statistics, failures.
+
+:func:`summarise_runs` turns per-seed reports (``flyanchor run``'s ``report.json`` dicts) into the
+summary; :func:`evaluate` runs the seeds and summarises them. Error statistics are over every target
+/ anchor / run of all seeds (``median``, ``p90``, ``max``, ``n``; ``None`` values — e.g. an anchor that
+never tied has no RMSE — are left out and counted in ``n_missing``). Failures are counted by phase and
+by ``"phase: reason"``. ``goals`` compares the figures with the issue's goals (success ≥ 95 %, target
+position error ≤ 2 cm and axis error ≤ 3° median, anchor RMSE ≤ 5 cm while tying, tension ≤ 180 N,
+wire ≤ 5.3 m).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["GOALS", "evaluate", "stats", "summarise_runs"]
+
+#: Goals of the issue: (figure, statistic, comparison, bound).
+GOALS: dict[str, tuple[str, str, str, float]] = {
+    "success_rate": ("success_rate", "value", ">=", 0.95),
+    "target_position_error_m": ("target_position_error_m", "median", "<=", 0.02),
+    "target_axis_error_deg": ("target_axis_error_deg", "median", "<=", 3.0),
+    "anchor_position_rmse_m": ("anchor_position_rmse_m", "max", "<=", 0.05),
+    "max_tension_n": ("max_tension_n", "max", "<=", 180.0),
+    "max_paid_out_m": ("max_paid_out_m", "max", "<=", 5.3),
+}
+
+
+def stats(values: Iterable[float | None]) -> dict[str, float | int | None]:
+    """``median``, ``p90``, ``max``, ``mean`` and ``n`` of the finite values; ``n_missing`` counts None / non-finite."""
+    vals = list(values)
+    v = np.array([x for x in vals if x is not None and isinstance(x, (int, float)) and math.isfinite(x)], dtype=float)
+    missing = len(vals) - int(v.size)
+    if not v.size:
+        return {"median": None, "p90": None, "max": None, "mean": None, "n": 0, "n_missing": missing}
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "max": float(v.max()),
+            "mean": float(v.mean()), "n": int(v.size), "n_missing": missing}
+
+
+def _check_report(i: int, r: Any) -> dict[str, Any]:
+    if not isinstance(r, dict):
+        raise ValueError(f"runs[{i}] must be a report dict, got {type(r).__name__}")
+    for key in ("seed", "success", "wires", "targets", "anchors", "drive", "failure"):
+        if key not in r:
+            raise ValueError(f"runs[{i}] (seed {r.get('seed')!r}) lacks the report field {key!r}")
+    return r
+
+
+def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Summary of per-seed reports; see the module docstring. ``runs`` may be empty (rates are then None)."""
+    runs = [_check_report(i, r) for i, r in enumerate(runs)]
+    n = len(runs)
+    wires = [w for r in runs for w in r["wires"]]
+    failures = [r["failure"] for r in runs if r["failure"]]
+    by_phase = Counter(str(f.get("phase")) for f in failures)
+    by_reason = Counter(f"{f.get('phase')}: {f.get('reason')}" for f in failures)
+    summary: dict[str, Any] = {
+        "scenario": runs[0].get("scenario") if n else None,
+        "detector": runs[0].get("detector") if n else None,
+        "link": runs[0].get("link") if n else None,
+        "seeds": [r["seed"] for r in runs],
+        "n_runs": n,
+        "successes": int(sum(bool(r["success"]) for r in runs)),
+        "success_rate": float(np.mean([bool(r["success"]) for r in runs])) if n else None,
+        "wires_tied": int(sum(bool(w["tied"]) for w in wires)),
+        "wires_total": len(wires),
+        "wire_tie_rate": (sum(bool(w["tied"]) for w in wires) / len(wires)) if wires else None,
+        "drive_completed": int(sum(bool(r["drive"].get("completed")) for r in runs)),
+        "target_position_error_m": stats(t.get("position_error_m") for r in runs for t in r["targets"]),
+        "target_axis_error_deg": stats(t.get("axis_error_deg") for r in runs for t in r["targets"]),
+        "target_radius_error_m": stats(t.get("radius_error_m") for r in runs for t in r["targets"]),
+        "anchor_position_rmse_m": stats(a.get("position_rmse_m") for r in runs for a in r["anchors"]),
+        "anchor_max_error_m": stats(a.get("max_error_m") for r in runs for a in r["anchors"]),
+        "wrap_turns": stats(w.get("wrap_turns") for w in wires),
+        "time_to_tie_s": stats(w.get("time_to_tie_s") for w in wires),
+        "max_tension_n": stats(r["drive"].get("max_tension_n") for r in runs),
+        "max_paid_out_m": stats(r["drive"].get("max_paid_out_m") for r in runs),
+        "displacement_m": stats(r["drive"].get("displacement_m") for r in runs),
+        "sim_time_s": stats(r.get("sim_time_s") for r in runs),
+        "wall_time_s": stats(r.get("wall_time_s") for r in runs),
+        "failures": [{"seed": r["seed"], **r["failure"]} for r in runs if r["failure"]],
+        "failure_phases": dict(by_phase.most_common()),
+        "failure_reasons": dict(by_reason.most_common()),
+    }
+    goals = {}
+    for name, (key, stat, op, bound) in GOALS.items():
+        value = summary[key] if stat == "value" else (summary[key] or {}).get(stat)
+        met = None if value is None else (value >= bound if op == ">=" else value <= bound)
+        goals[name] = {"statistic": stat, "value": value, "goal": f"{op} {bound:g}", "met": met}
+    summary["goals"] = goals
+    summary["runs"] = list(runs)
+    return summary
+
+
+def evaluate(run_one: Callable[[int], dict[str, Any]], seeds: Sequence[int],
+             on_run: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Call ``run_one(seed)`` for each seed (a report dict) and summarise. An exception in one seed is
+    recorded as that seed's failure (phase ``"error"``) and the evaluation goes on; KeyboardInterrupt stops it."""
+    if not seeds:
+        raise ValueError(f"seeds must not be empty, got {list(seeds)!r}")
+    runs = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        try:
+            report = run_one(int(seed))
+        except Exception as exc:  # noqa: BLE001 - one broken seed must not hide the others
+            report = {"seed": int(seed), "success": False, "wires": [], "targets": [], "anchors": [],
+                      "drive": {"completed": False}, "wall_time_s": time.perf_counter() - t0,
+                      "failure": {"phase": "error", "anchor": None, "reason": f"{type(exc).__name__}: {exc}"},
+                      "traceback": traceback.format_exc(limit=8)}
+        runs.append(report)
+        if on_run is not None:
+            on_run(int(seed), report)
+    return summarise_runs(runs)
+
+
+def write_summary(summary: dict[str, Any], path: str | Path) -> Path:
+    """Write ``summary`` as strict JSON (non-finite numbers → null) to ``path`` (atomic replace)."""
+    from flyanchor.mission.report import write_json
+
+    return write_json(summary, path)

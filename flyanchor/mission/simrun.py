@@ -1,0 +1,205 @@
+"""One simulated mission end to end: build the scene, run the stack on it, score it against truth, and
+write the outputs (``report.json``, trajectory figures, MCAP recording, trace).
+
+:func:`run_simulated_mission` is what ``flyanchor run`` and ``flyanchor eval`` call. The link is
+``sim``: in-process, lock-step simulated time, deterministic per seed. ``udp`` (every drone through
+DJITelloPy and the Tello SDK emulator, wall-clock time) is refused with :class:`LinkNotAvailable`:
+the runner drives a lock-step rig and a wall-clock rig over UDP is not written yet.
+
+Outputs in ``out_dir`` (when given): ``report.json`` (see :mod:`flyanchor.mission.report`),
+``trajectory_top.png``, ``trajectory_side.png``, ``anchor_error.png``, ``winches.png``
+(:mod:`flyanchor.mission.figures`), ``recording.mcap`` (:mod:`flyanchor.mission.recorder`) and
+``trace.npz``. The recording is closed — footer written, readable — whatever ends the run (success,
+failure, exception, Ctrl-C); on an exception or Ctrl-C a partial report (failure phase = the phase
+the runner was in, reason ``interrupted`` / the error) is written before the exception propagates.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+from typing import Any, Callable, Union
+
+from flyanchor.mission.recorder import RecordingConfig
+
+__all__ = ["DETECTOR_CHOICES", "LinkNotAvailable", "check_link", "resolve_detector_spec", "run_simulated_mission"]
+
+#: Named detectors; anything else is taken as a path to a YOLO ONNX model.
+DETECTOR_CHOICES: tuple[str, ...] = ("yolo", "oracle")
+
+#: A detector spec: ``"yolo"`` (the shipped model), ``"oracle"`` (simulation only), a model path, or a
+#: factory ``world → Detector`` (tests, ablations).
+DetectorSpec = Union[str, Path, Callable[[Any], Any]]
+
+
+class LinkNotAvailable(ValueError):
+    """The requested drone link cannot run the mission (yet)."""
+
+
+def check_link(link: str) -> str:
+    """``link`` if the mission can run over it: ``"sim"``; ``"udp"`` raises :class:`LinkNotAvailable`, anything else ValueError."""
+    if link == "sim":
+        return link
+    if link == "udp":
+        raise LinkNotAvailable("link 'udp' is not available yet: the mission runner drives a lock-step simulated rig; "
+                               "flying every drone through DJITelloPy and the Tello SDK emulator needs a wall-clock UDP "
+                               "rig that is not written yet. Use --link sim.")
+    raise ValueError(f"link must be 'sim' or 'udp', got {link!r}")
+
+
+def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
+    """(name for the report, model path or None) of a string/path spec; ValueError / FileNotFoundError naming it."""
+    if callable(spec):
+        return getattr(spec, "name", getattr(spec, "__name__", type(spec).__name__)), None
+    if isinstance(spec, (str, Path)) and str(spec) == "oracle":
+        return "oracle", None
+    if isinstance(spec, (str, Path)) and str(spec) == "yolo":
+        from flyanchor.detector.onnx_detector import default_model_path
+
+        path = default_model_path()
+        if not path.is_file():
+            raise FileNotFoundError(f"detector 'yolo': the shipped model {path} is missing (run from a checkout with models/, "
+                                    f"or pass --detector PATH)")
+        return "yolo", path
+    if isinstance(spec, (str, Path)) and str(spec):
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"detector {str(spec)!r} is neither one of {list(DETECTOR_CHOICES)} nor an existing ONNX model file")
+        return str(path), path
+    raise ValueError(f"detector must be one of {list(DETECTOR_CHOICES)}, a model path or a factory, got {spec!r}")
+
+
+def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any) -> Any:
+    if callable(spec):
+        return spec(world)
+    if model_path is None:
+        from flyanchor.detector.oracle import OracleDetector
+
+        return OracleDetector.from_scene(world.camera, world.data, world.index)
+    from flyanchor.detector.onnx_detector import YoloOnnxDetector
+
+    return YoloOnnxDetector(model_path)
+
+
+def _settle(rig: Any, world: Any, timeout_s: float) -> dict[str, Any]:
+    """After the runner's safe stop: keep time running until no drone flies (≤ ``timeout_s`` [s]); the final state."""
+    t0 = world.t
+    while any(d.mode in ("taking_off", "flying", "landing") for d in world.drones) and world.t - t0 < timeout_s:
+        rig.wait(0.1)
+    modes = [d.mode for d in world.drones]
+    return {"drone_modes": modes, "all_down": all(m in ("landed", "emergency") for m in modes),
+            "settle_time_s": world.t - t0}
+
+
+def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpec = "yolo", link: str = "sim",
+                          camera_rate_hz: float | None = None, stack_config: Any = None,
+                          out_dir: str | Path | None = None, record: RecordingConfig | None = None,
+                          figures: bool = True, mission_config: Any = None, world_config: Any = None,
+                          progress: Callable[[str], None] | None = None,
+                          display: Any = None, settle_timeout_s: float = 10.0) -> dict[str, Any]:
+    """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
+
+    ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
+    ``link``: only ``"sim"`` (``"udp"`` raises :class:`LinkNotAvailable`). ``camera_rate_hz`` [Hz]
+    overrides the scene's camera rate. ``stack_config``: a YAML path, a
+    :class:`~flyanchor.config.StackConfig` or None (the shipped default). ``out_dir``: where the outputs go (None = nothing written).
+    ``record``: recording settings (None = no MCAP); ``figures``: write the PNGs (needs ``out_dir``).
+    ``mission_config`` (:class:`~flyanchor.mission.runner.MissionConfig`; default: scan both sides
+    when the scene has more than two drones, else the front) and ``world_config``
+    (:class:`~flyanchor.sim.world.SimWorldConfig`) override defaults. ``progress`` receives the runner's
+    phase messages; ``display`` (e.g. :class:`~flyanchor.mission.progress.MissionProgress`) gets
+    ``attach(rig, runner)``. After the runner stops, time runs on up to ``settle_timeout_s`` [s] so that
+    the drones it told to land are down; the report's ``safe_state`` says whether they are.
+    """
+    check_link(link)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if record is not None and out_dir is None:
+        raise ValueError("record needs out_dir (where recording.mcap goes)")
+    det_name, model_path = resolve_detector_spec(detector)
+
+    from flyanchor.config import load_stack_config
+    from flyanchor.mission.figures import write_figures
+    from flyanchor.mission.mcap_writer import FoxgloveMcapWriter
+    from flyanchor.mission.recorder import MissionRecorder
+    from flyanchor.mission.report import check_report, write_json
+    from flyanchor.mission.rig import SimRig
+    from flyanchor.mission.runner import MissionConfig, MissionRunner
+    from flyanchor.mission.score import TruthRecorder, score
+    from flyanchor.sim.world import SimWorld
+
+    from flyanchor.config import StackConfig
+
+    stack = stack_config if isinstance(stack_config, StackConfig) else load_stack_config(stack_config)
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    wall0 = time.perf_counter()
+    world = SimWorld(scene, seed, world_config, camera_rate_hz=camera_rate_hz)
+    outputs: dict[str, Any] = {}
+    with contextlib.ExitStack() as stack_cm:
+        stack_cm.callback(world.close)
+        writer = None
+        if record is not None:
+            writer = stack_cm.enter_context(FoxgloveMcapWriter(out / "recording.mcap", compression=record.compression))
+            outputs["recording"] = "recording.mcap"
+        rig = SimRig(world)
+        truth = TruthRecorder(world)
+        rig.on_wait.append(truth)
+        det = _build_detector(detector, model_path, world)
+        if mission_config is None:
+            aims = [(2.0, 0.0, 1.4), (-2.0, 0.0, 1.4)] if len(world.drones) > 2 else [(2.0, 0.0, 1.4)]
+            mission_config = MissionConfig(scan_aims_cubix=aims)
+        runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
+        recorder = MissionRecorder(world, record, writer)
+        recorder.attach(rig, runner)
+        if display is not None:
+            display.attach(rig, runner)
+        interrupted: BaseException | None = None
+        try:
+            log = runner.run()
+        except BaseException as exc:  # Ctrl-C or a bug: the runner has already stopped safely (its finally)
+            interrupted = exc
+            reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
+        safe_state: dict[str, Any] = {}
+        if interrupted is None:
+            safe_state = _settle(rig, world, settle_timeout_s)
+        trace = recorder.finish()
+        report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link, "detector": det_name,
+                                  "sim_time_s": world.t, "wall_time_s": 0.0, "failure": log["failure"],
+                                  "phases": log["phases"]}
+        if model_path is not None:
+            report["detector_model"] = str(model_path)
+        try:
+            report.update(score(world, runner, log, truth))
+        except Exception as exc:  # noqa: BLE001 - scoring a half-run must not mask the interrupt
+            if interrupted is None:
+                raise
+            report.update({"success": False, "wires": [], "targets": [], "anchors": [],
+                           "drive": {"completed": False, "displacement_m": None, "max_tension_n": truth.max_tension_n},
+                           "score_error": f"{type(exc).__name__}: {exc}"})
+        if interrupted is not None:
+            report["success"] = False
+            report["drive"]["completed"] = False
+            report["interrupted"] = True
+        report["safe_state"] = safe_state
+        report["recording"] = {"frames": recorder.frames_recorded, "messages": dict(writer.message_count)} if writer else None
+        if out is not None:
+            trace.save_npz(out / "trace.npz")
+            outputs["trace"] = "trace.npz"
+            if figures:
+                try:
+                    outputs["figures"] = [p.name for p in write_figures(trace, out)]
+                except Exception:
+                    if interrupted is None:
+                        raise
+        report["outputs"] = outputs
+        report["wall_time_s"] = time.perf_counter() - wall0
+        check_report(report)
+        if out is not None:
+            write_json(report, out / "report.json")
+        if interrupted is not None:
+            raise interrupted
+    return report
