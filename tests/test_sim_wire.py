@@ -215,3 +215,34 @@ def test_capstan_one_turn_holds_below_and_slips_above_e_mu_theta() -> None:
         slip, strain = _capstan_slip(mu, ratio)
         assert slip > 0.02
         assert strain < 0.05  # a wire slipping fast over the bar stretches more, transiently
+
+
+def test_compiled_chain_solve_equals_the_numpy_reference() -> None:
+    """The numba kernel and the numpy reference take the same Newton step (random taut/slack wire,
+    some nodes pinned on a bar, some sliding in its tangent plane)."""
+    rng = np.random.default_rng(3)
+    n = 40
+    nodes = np.cumsum(rng.normal(0.0, 0.02, (n, 3)), axis=0)
+    L = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())  # uniform rest: some segments stretched, some slack
+    w = Wire(n, WireParams(), nodes[0], nodes[-1], paid_out_m=L, nodes_world=nodes)
+    C = np.linalg.norm(np.diff(nodes, axis=0), axis=1) - w._rest
+    assert (C > 0).any() and (C < 0).any()
+    w._wk = w._w.copy()
+    w._wk[[5, 6, 7]] = 0.0
+    nu = np.zeros((n, 3))
+    nu[8:12] = rng.normal(size=(4, 3))
+    nu[8:12] /= np.linalg.norm(nu[8:12], axis=1)[:, None]
+    w._nu = nu
+    w._mu_prev = np.abs(rng.normal(0.0, 1e-6, n - 1)) * (rng.random(n - 1) < 0.5)
+    for _ in range(3):
+        mu0 = np.abs(rng.normal(0.0, 1e-6, n - 1)) * (rng.random(n - 1) < 0.5)
+        p0 = nodes + rng.normal(0.0, 0.003, nodes.shape)
+        p_ref, p_jit = p0.copy(), p0.copy()
+        w._mu = mu0.copy()
+        r_ref = w._solve_chain_reference(p_ref, 5e-4)
+        mu_ref = w._mu.copy()
+        w._mu = mu0.copy()
+        r_jit = w._solve_chain(p_jit, 5e-4)
+        np.testing.assert_allclose(p_jit, p_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(w._mu, mu_ref, rtol=1e-9, atol=1e-18)
+        assert r_jit == pytest.approx(r_ref, rel=1e-9, abs=1e-15)

@@ -103,6 +103,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.lapack import dgtsv
 from scipy.spatial import cKDTree
 
+from flyanchor.sim.wire_kernels import solve_chain
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
@@ -533,7 +534,13 @@ class Wire:
         self._x = p
 
     def _solve_chain(self, p: NDArray[np.float64], h: float) -> float:
-        """One exact Newton step of all (active, unilateral) distance constraints.
+        """One exact Newton step of the distance constraints (compiled: :func:`wire_kernels.solve_chain`,
+        the same algorithm as :meth:`_solve_chain_reference`). Updates ``p`` and the multipliers;
+        returns the largest active residual before the step [m]."""
+        return solve_chain(p, self._wk, self._nu, self._mu, self._mu_prev, self._rest, self.params.axial_stiffness_n, h)
+
+    def _solve_chain_reference(self, p: NDArray[np.float64], h: float) -> float:
+        """One exact Newton step of all (active, unilateral) distance constraints (numpy reference).
 
         Active set: segments stretched now, or taut in the previous substep (warm start, so a
         hanging rope is solved as one piece), refined by a few passes that drop segments whose

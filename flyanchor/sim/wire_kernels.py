@@ -1,0 +1,173 @@
+"""Compiled inner loop of the wire (numba): the chain solve of :class:`flyanchor.sim.wire.Wire`.
+
+The numpy version of the same step (:meth:`flyanchor.sim.wire.Wire._solve_chain_reference`) is
+the readable reference; ``tests/test_sim_wire.py`` checks that both give the same nodes and
+multipliers. The kernel is compiled on first use and cached next to this file (``cache=True``).
+
+Shapes: N nodes, N-1 segments. Units SI; positions [m; world].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+
+@njit(cache=True)
+def _thomas(lower: NDArray[np.float64], diag: NDArray[np.float64], upper: NDArray[np.float64],
+            rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve the tridiagonal system (sub-diagonal ``lower`` (M-1,), ``diag`` (M,), super-diagonal
+    ``upper`` (M-1,)) · x = ``rhs`` (M,). The wire's matrix is diagonally dominant (its compliance
+    term is > 0 on every row), so no pivoting is needed."""
+    m = diag.shape[0]
+    c = np.empty(m)
+    d = np.empty(m)
+    c[0] = upper[0] / diag[0] if m > 1 else 0.0
+    d[0] = rhs[0] / diag[0]
+    for i in range(1, m):
+        den = diag[i] - lower[i - 1] * c[i - 1]
+        c[i] = upper[i] / den if i < m - 1 else 0.0
+        d[i] = (rhs[i] - lower[i - 1] * d[i - 1]) / den
+    x = np.empty(m)
+    x[m - 1] = d[m - 1]
+    for i in range(m - 2, -1, -1):
+        x[i] = d[i] - c[i] * x[i + 1]
+    return x
+
+
+@njit(cache=True)
+def solve_chain(p: NDArray[np.float64], w: NDArray[np.float64], nu: NDArray[np.float64], mu: NDArray[np.float64],
+                mu_prev: NDArray[np.float64], rest: NDArray[np.float64], axial_stiffness_n: float, h: float) -> float:
+    """One exact Newton step of the wire's unilateral distance constraints, in place.
+
+    p (N, 3) node predictions [m] (updated), w (N,) inverse masses [1/kg] (0: fixed or pinned),
+    nu (N, 3) contact normals (0 for free nodes: a node on a bar moves in its tangent plane),
+    mu (N-1,) multipliers of this substep (updated), mu_prev (N-1,) those of the previous substep,
+    rest (N-1,) rest lengths [m], EA [N], h substep [s]. Returns the largest constraint residual
+    of the active segments before the step [m].
+    """
+    n_seg = rest.shape[0]
+    n = np.empty((n_seg, 3))
+    ln = np.empty(n_seg)
+    C = np.empty(n_seg)
+    active = np.empty(n_seg, dtype=np.bool_)
+    any_active = False
+    for k in range(n_seg):
+        dx = p[k + 1, 0] - p[k, 0]
+        dy = p[k + 1, 1] - p[k, 1]
+        dz = p[k + 1, 2] - p[k, 2]
+        L = math.sqrt(dx * dx + dy * dy + dz * dz)
+        ln[k] = L
+        inv = 1.0 / max(L, 1e-12)
+        n[k, 0] = dx * inv
+        n[k, 1] = dy * inv
+        n[k, 2] = dz * inv
+        C[k] = L - rest[k]
+        active[k] = (C[k] > 0.0) or (mu[k] > 0.0) or (mu_prev[k] > 0.0)
+        any_active = any_active or active[k]
+    if not any_active:
+        return 0.0
+    at = np.empty(n_seg)
+    diag0 = np.empty(n_seg)
+    rhs0 = np.empty(n_seg)
+    for k in range(n_seg):
+        at[k] = rest[k] / (axial_stiffness_n * h * h)
+        a_here = n[k, 0] * nu[k, 0] + n[k, 1] * nu[k, 1] + n[k, 2] * nu[k, 2]
+        a_next = n[k, 0] * nu[k + 1, 0] + n[k, 1] * nu[k + 1, 1] + n[k, 2] * nu[k + 1, 2]
+        diag0[k] = w[k] * (1.0 - a_here * a_here) + w[k + 1] * (1.0 - a_next * a_next) + at[k]
+        rhs0[k] = C[k] - at[k] * mu[k]
+    off0 = np.empty(max(n_seg - 1, 0))
+    for k in range(n_seg - 1):
+        # segments k and k+1 share node k+1
+        nn = n[k, 0] * n[k + 1, 0] + n[k, 1] * n[k + 1, 1] + n[k, 2] * n[k + 1, 2]
+        a_next = n[k, 0] * nu[k + 1, 0] + n[k, 1] * nu[k + 1, 1] + n[k, 2] * nu[k + 1, 2]
+        a_here = n[k + 1, 0] * nu[k + 1, 0] + n[k + 1, 1] * nu[k + 1, 1] + n[k + 1, 2] * nu[k + 1, 2]
+        off0[k] = -w[k + 1] * (nn - a_next * a_here)
+    dmu = np.zeros(n_seg)
+    off = np.empty(max(n_seg - 1, 0))
+    diag = np.empty(n_seg)
+    rhs = np.empty(n_seg)
+    for _ in range(6):
+        for k in range(n_seg):
+            diag[k] = diag0[k] if active[k] else 1.0
+            rhs[k] = rhs0[k] if active[k] else 0.0
+        for k in range(n_seg - 1):
+            off[k] = off0[k] if (active[k] and active[k + 1]) else 0.0
+        if n_seg == 1:
+            dmu[0] = rhs[0] / diag[0]
+        else:
+            dmu = _thomas(off, diag, off, rhs)
+        changed = False
+        for k in range(n_seg):
+            if active[k]:
+                # a slack, previously taut segment whose multiplier would push goes slack
+                if mu[k] + dmu[k] < 0.0 and C[k] <= 0.0:
+                    active[k] = False
+                    changed = True
+            else:
+                # linearised constraint change of an inactive row: ΔC = -(A Δμ)
+                dC = 0.0
+                if k < n_seg - 1:
+                    dC -= off0[k] * dmu[k + 1]
+                if k > 0:
+                    dC -= off0[k - 1] * dmu[k - 1]
+                if C[k] + dC > 0.0:
+                    active[k] = True
+                    changed = True
+        if not changed:
+            break
+    res = 0.0
+    for k in range(n_seg):
+        if active[k]:
+            res = max(res, abs(rhs0[k]))
+        else:
+            dmu[k] = 0.0
+        mu[k] += dmu[k]
+    # node corrections, projected on the contact tangent planes, with the geometric-stiffness
+    # damping of their transverse part (see Wire._solve_chain_reference)
+    n_node = n_seg + 1
+    for i in range(n_node):
+        Dx = 0.0
+        Dy = 0.0
+        Dz = 0.0
+        g = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        if i < n_seg:
+            Dx += n[i, 0] * dmu[i]
+            Dy += n[i, 1] * dmu[i]
+            Dz += n[i, 2] * dmu[i]
+            g += max(mu[i], 0.0) / max(ln[i], 1e-12)
+            tx += n[i, 0]
+            ty += n[i, 1]
+            tz += n[i, 2]
+        if i > 0:
+            Dx -= n[i - 1, 0] * dmu[i - 1]
+            Dy -= n[i - 1, 1] * dmu[i - 1]
+            Dz -= n[i - 1, 2] * dmu[i - 1]
+            g += max(mu[i - 1], 0.0) / max(ln[i - 1], 1e-12)
+            tx += n[i - 1, 0]
+            ty += n[i - 1, 1]
+            tz += n[i - 1, 2]
+        dn = Dx * nu[i, 0] + Dy * nu[i, 1] + Dz * nu[i, 2]
+        Dx = (Dx - dn * nu[i, 0]) * w[i]
+        Dy = (Dy - dn * nu[i, 1]) * w[i]
+        Dz = (Dz - dn * nu[i, 2]) * w[i]
+        tl = math.sqrt(tx * tx + ty * ty + tz * tz)
+        tl = max(tl, 1e-12)
+        tx /= tl
+        ty /= tl
+        tz /= tl
+        par = Dx * tx + Dy * ty + Dz * tz
+        s = 1.0 / (1.0 + w[i] * g)
+        p[i, 0] += par * tx + (Dx - par * tx) * s
+        p[i, 1] += par * ty + (Dy - par * ty) * s
+        p[i, 2] += par * tz + (Dz - par * tz) * s
+    return res
+
+
+__all__ = ["solve_chain"]
