@@ -307,6 +307,7 @@ class Wire:
         self.force_on_anchor_world = np.zeros(3)
         self.time_s = 0.0
         self._rest_time = 0.0  # how long the wire has been at rest with still ends [s]
+        self._near_obstacles: list[Primitive] = list(self.obstacles)
         self._last_h = 1.0
         self._update_masses()
 
@@ -448,6 +449,7 @@ class Wire:
         ns = self.params.substeps
         h = h_out / ns
         self._last_h = h
+        self._near_obstacles = self._broadphase(pe1, pa1, h_out)
         t_exit = 0.0
         f_exit = np.zeros(3)
         t_anchor = 0.0
@@ -488,6 +490,27 @@ class Wire:
             return True
         self._rest_time = self._rest_time + dt if float(np.abs(self._v).max()) < P.sleep_speed_mps else 0.0
         return False
+
+    def _broadphase(self, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dt: float) -> list[Primitive]:
+        """The obstacles that can touch the wire during this step: those whose bounding sphere meets
+        the wire's bounding box grown by how far its nodes and ends can move in ``dt`` [s]."""
+        lo = np.minimum(self._x.min(axis=0), np.minimum(pe1, pa1))
+        hi = np.maximum(self._x.max(axis=0), np.maximum(pe1, pa1))
+        grow = float(np.abs(self._v).max()) * dt + 0.1 + float(self._radius.max()) + float(self._rest.max())
+        lo, hi = lo - grow, hi + grow
+        out: list[Primitive] = []
+        for o in self.obstacles:
+            if isinstance(o, Plane):
+                out.append(o)
+                continue
+            if isinstance(o, Capsule):
+                c = 0.5 * (o.p0_world + o.p1_world)
+                r = 0.5 * float(np.linalg.norm(o.p1_world - o.p0_world)) + o.radius_m
+            else:
+                c, r = o.center_world, float(np.linalg.norm(o.half_size_m))
+            if np.all(c + r >= lo) and np.all(c - r <= hi):
+                out.append(o)
+        return out
 
     @property
     def sleeping(self) -> bool:
@@ -638,7 +661,7 @@ class Wire:
         gap = self.params.capsule_contact_gap_m
         r_wire = 0.5 * self.params.diameter_m
         self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []  # (a, ab, |ab|², R_c - r)
-        for c in self.obstacles:
+        for c in self._near_obstacles:
             if not isinstance(c, Capsule):
                 continue
             a, ab = c.p0_world, c.p1_world - c.p0_world
@@ -855,7 +878,7 @@ class Wire:
     def _collide(self, p: NDArray[np.float64], x_start: NDArray[np.float64], friction: bool) -> None:
         dyn = self._dyn_contact & (self._w > 0)
         self._near_mask = np.zeros(len(p), dtype=bool)
-        for prim in self.obstacles:
+        for prim in self._near_obstacles:
             if isinstance(prim, Capsule):
                 self._collide_capsule(p, x_start, prim, dyn, friction)
             elif isinstance(prim, Box):
