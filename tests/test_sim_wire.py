@@ -246,3 +246,25 @@ def test_compiled_chain_solve_equals_the_numpy_reference() -> None:
         np.testing.assert_allclose(p_jit, p_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(w._mu, mu_ref, rtol=1e-9, atol=1e-18)
         assert r_jit == pytest.approx(r_ref, rel=1e-9, abs=1e-15)
+
+
+@pytest.mark.parametrize("free", [False, True])
+def test_compiled_contact_forces_equal_the_numpy_reference(free: bool) -> None:
+    """Bar reaction, tangential force and slide stiffness: kernel = numpy reference."""
+    rng = np.random.default_rng(5)
+    n = 30
+    nodes = np.cumsum(rng.normal(0.0, 0.02, (n, 3)), axis=0)
+    w = Wire(n, WireParams(), nodes[0], nodes[-1], paid_out_m=0.6, nodes_world=nodes)
+    w._free_anchor = free
+    w._update_masses()
+    w._wk = w._w.copy()
+    idx = np.array([3, 4, 5, 9, 17, n - 1])
+    w._wk[idx] = 0.0
+    nu = rng.normal(size=(n, 3))
+    w._nu = nu / np.linalg.norm(nu, axis=1)[:, None]
+    w._mu = np.abs(rng.normal(0.0, 1e-6, n - 1))
+    f = np.array([0.1, -0.2, 0.9])
+    got = w._contact_forces(nodes, 5e-4, f, idx)
+    ref = w._contact_forces_reference(nodes, 5e-4, f, idx)
+    for a, b in zip(got, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)

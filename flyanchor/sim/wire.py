@@ -103,7 +103,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.lapack import dgtsv
 from scipy.spatial import cKDTree
 
-from flyanchor.sim.wire_kernels import solve_chain
+from flyanchor.sim.wire_kernels import contact_forces, solve_chain
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
@@ -736,6 +736,14 @@ class Wire:
 
     def _contact_forces(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64],
                         idx: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Compiled :meth:`_contact_forces_reference` (:func:`wire_kernels.contact_forces`)."""
+        free = self._free_anchor
+        return contact_forces(p, self._mu, h, idx.astype(np.int64), self._m, self._nu, self._rest, self._wk,
+                              self.params.axial_stiffness_n, self.params.gravity_mps2,
+                              self.params.anchor_mass_kg if free else 0.0, f_ext if free else np.zeros(3))
+
+    def _contact_forces_reference(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64],
+                                  idx: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Bar reaction on contact nodes ``idx`` from the segment tensions, gravity (and the free
         anchor's external force): normal N (K,) [N] (> 0 while the wire presses on the bar), the
         tangential force F_t (K, 3) [N] that static friction must cancel, and the tangential

@@ -170,4 +170,81 @@ def solve_chain(p: NDArray[np.float64], w: NDArray[np.float64], nu: NDArray[np.f
     return res
 
 
-__all__ = ["solve_chain"]
+@njit(cache=True)
+def contact_forces(p: NDArray[np.float64], mu: NDArray[np.float64], h: float, idx: NDArray[np.int64],
+                   mass: NDArray[np.float64], nu: NDArray[np.float64], rest: NDArray[np.float64], wk: NDArray[np.float64],
+                   axial_stiffness_n: float, gravity_mps2: float, anchor_extra_mass_kg: float,
+                   f_ext: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Bar reaction on contact nodes ``idx`` (K,): normal N (K,) [N], tangential force F_t (K, 3) [N] and
+    tangential stiffness k (K,) [N/m] — see :meth:`flyanchor.sim.wire.Wire._contact_forces_reference`.
+
+    ``anchor_extra_mass_kg`` and ``f_ext`` (3,) [N] act on the last node (a free anchor; 0 otherwise)."""
+    N = p.shape[0]
+    K = idx.shape[0]
+    cum = np.empty(N)
+    cum[0] = 0.0
+    for i in range(N - 1):
+        cum[i + 1] = cum[i] + rest[i]
+    Nn = np.empty(K)
+    Ft = np.empty((K, 3))
+    k = np.zeros(K)
+    seg_n = np.empty(3)
+    for q in range(K):
+        i = idx[q]
+        F = np.zeros(3)
+        for side in range(2):
+            s = i if side == 0 else i - 1
+            if s < 0 or s > N - 2:
+                continue
+            dx = p[s + 1, 0] - p[s, 0]
+            dy = p[s + 1, 1] - p[s, 1]
+            dz = p[s + 1, 2] - p[s, 2]
+            L = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+            T = max(mu[s], 0.0) / (h * h)
+            sign = 1.0 if side == 0 else -1.0
+            F[0] += sign * T * dx / L
+            F[1] += sign * T * dy / L
+            F[2] += sign * T * dz / L
+        m_i = mass[i]
+        if i == N - 1:
+            m_i += anchor_extra_mass_kg
+            F[0] += f_ext[0]
+            F[1] += f_ext[1]
+            F[2] += f_ext[2]
+        F[2] -= m_i * gravity_mps2
+        fn = F[0] * nu[i, 0] + F[1] * nu[i, 1] + F[2] * nu[i, 2]
+        for c in range(3):
+            Ft[q, c] = F[c] - fn * nu[i, c]
+        Nn[q] = -fn
+        ft = max(math.sqrt(Ft[q, 0] ** 2 + Ft[q, 1] ** 2 + Ft[q, 2] ** 2), 1e-15)
+        # the wire on either side, up to the next node that does not move (pin, exit, kinematic anchor)
+        prev = 0
+        for j in range(i - 1, -1, -1):
+            if wk[j] == 0.0:
+                prev = j
+                break
+        nxt = N - 1
+        for j in range(i + 1, N):
+            if wk[j] == 0.0:
+                nxt = j
+                break
+        for side in range(2):
+            s = i if side == 0 else i - 1
+            if s < 0 or s > N - 2:
+                continue
+            Lside = max(cum[nxt] - cum[i], 1e-6) if side == 0 else max(cum[i] - cum[prev], 1e-6)
+            dx = p[s + 1, 0] - p[s, 0]
+            dy = p[s + 1, 1] - p[s, 1]
+            dz = p[s + 1, 2] - p[s, 2]
+            L = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+            seg_n[0] = dx / L
+            seg_n[1] = dy / L
+            seg_n[2] = dz / L
+            c = (seg_n[0] * Ft[q, 0] + seg_n[1] * Ft[q, 1] + seg_n[2] * Ft[q, 2]) / ft
+            c2 = c * c
+            T = max(mu[s], 0.0) / (h * h)
+            k[q] += axial_stiffness_n / Lside * c2 + T / L * (1.0 - c2)
+    return Nn, Ft, k
+
+
+__all__ = ["contact_forces", "solve_chain"]

@@ -60,6 +60,8 @@ class SimWorldConfig(BaseModel):
 
     wire_every: int = Field(1, ge=1, description="physics steps per wire/winch step [-] (wire dt = wire_every × timestep). The wire's pull on a 92 g drone is coupled explicitly: stability needs (EA / L)·dt² / m_drone < 1, so keep 1 unless the wires are long and soft")
     wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
+    wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
+    wire_force_max_n: float = Field(20.0, gt=0.0, le=500.0, description="largest wire pull applied to a drone [N] (≈ 20× a Tello's weight; a tied drone is dragged along anyway)")
     wire_segment_m: float = Field(0.02, gt=0.0, le=0.5, description="wire segment length at start [m]; ≲ the bar radius, so that a wrap has enough contact nodes for its friction (the cost hardly depends on the node count)")
     initial_slack_m: float = Field(0.3, ge=0.0, description="wire paid out beyond the exit→anchor distance at start [m]")
     render_wires: bool = Field(True, description="draw the wires into the D455 images (thin capsules)")
@@ -192,6 +194,7 @@ class SimWorld:
             self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L,
                                    nodes_world=nodes, obstacles=self.obstacles))
         self._docked = [True] * len(self.drones)
+        self._f_drone = [np.zeros(3) for _ in self.drones]  # wire pull applied to each drone [N; world]
         self.servers: list = []
         self._t265_drift = np.zeros(3)
         self._t265_yaw_drift = 0.0
@@ -247,8 +250,17 @@ class SimWorld:
                 self._docked[i] = False
             drone.step(self.dt)
         d.qfrc_applied[:] = 0.0
+        a = min(1.0, self.dt / max(self.config.wire_force_tau_s, 1e-9))
         for i, wire in enumerate(self.wires):
-            mujoco.mj_applyFT(m, d, wire.force_on_anchor_world, np.zeros(3), self._p_anchor(i),
+            # explicit coupling with a 92 g body: a taut wire's last segment (short once the wire lies on a bar)
+            # is a spring too stiff for the step, so the drone feels the pull through a first-order lag and
+            # a cap (the hook's compliance); the wire itself keeps the kinematic anchor exact
+            f = self._f_drone[i] + a * (wire.force_on_anchor_world - self._f_drone[i])
+            nf = float(np.linalg.norm(f))
+            if nf > self.config.wire_force_max_n:
+                f *= self.config.wire_force_max_n / nf
+            self._f_drone[i] = f
+            mujoco.mj_applyFT(m, d, f, np.zeros(3), self._p_anchor(i),
                               int(self.index.drone_body_ids[i]), d.qfrc_applied)
             mujoco.mj_applyFT(m, d, wire.force_on_exit_world, np.zeros(3), self._p_exit(i),
                               int(self.index.cubix_body_id), d.qfrc_applied)
