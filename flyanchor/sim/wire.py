@@ -1068,8 +1068,17 @@ class Wire:
                         worst = int(np.argmax(pen))
                         p[-1] += pen[worst] * nrm[worst]
                     else:
-                        # kinematic anchor (a flying drone): it pushes the wire aside
-                        w0, w1 = w[k], w[k + 1]
+                        # kinematic anchor (a flying drone): it pushes the wire aside, also wire
+                        # resting on a bar (a pinned node it pushes is unpinned)
+                        w0, w1 = self._w[k], self._w[k + 1]
+                        pushed = np.unique(np.concatenate([k, k + 1]))
+                        pushed = pushed[self._cmask[pushed]]
+                        if len(pushed):
+                            self._cmask[pushed] = False
+                            self._stick[pushed] = False
+                            self._nu[pushed] = 0.0
+                            self._ccap[pushed] = -1
+                            self._wk[pushed] = self._w[pushed]
                         den = (1 - t) ** 2 * w0 + t**2 * w1
                         lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
                         np.add.at(p, k, -((1 - t) * w0 * lam)[:, None] * nrm)
