@@ -658,6 +658,12 @@ class Wire:
         if self.params.exit_free_length_m > 0.0:  # inside the fairlead
             dyn = dyn & (np.concatenate([[0.0], np.cumsum(self._rest)]) > self.params.exit_free_length_m)
         self._dyn_contact = dyn
+        if not self._free_anchor and self.params.hook_exclusion_m > 0.0:
+            # a flying drone's own tail (the last hook_exclusion_m of wire) slides over a bar without
+            # pinning: dragged by the drone's thrust, and otherwise pulled into the bar by its own
+            # tension whenever the drone's hook passes under it
+            from_anchor = np.concatenate([np.cumsum(self._rest[::-1])[::-1], [0.0]])
+            dyn = dyn & (from_anchor > self.params.hook_exclusion_m)
         gap = self.params.capsule_contact_gap_m
         r_wire = 0.5 * self.params.diameter_m
         self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []  # (a, ab, |ab|², R_c - r)
