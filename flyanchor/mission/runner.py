@@ -46,6 +46,7 @@ class MissionConfig(BaseModel):
     max_target_tilt_deg: float = Field(25.0, ge=0.0, le=90.0, description="targets steeper than this are not tied to [deg]")
     hover_height_m: float = Field(0.8, gt=0.0, description="climb above the helipad before recognition [m]")
     reobserve_fixes: int = Field(8, ge=1, description="camera fixes accepted while hovering at rest before tying")
+    exit_height_above_ground_m: float = Field(0.37, ge=0.0, le=5.0, description="height of the wire exits above the ground CubiX stands on [m] (its top exits); the slack wire is budgeted as lying on that ground")
     wire_margin_m: float = Field(0.5, ge=0.0, description="wire paid out beyond the planner's need before take-off [m]")
     lock_tension_n: float = Field(8.0, gt=0.0, description="winch tension that locks the anchor [N]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
@@ -206,7 +207,9 @@ class MissionRunner:
             p_exit = self._p_world_exit(a.index)
             mirror = choose_mirror(path_world_to_target(t.T_world_target, p_exit[None, :])[0])
             path = plan_tying_path_world(t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}))
-            budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world, bar_diameter_m=t.diameter_m)
+            ground_z = p_exit[2] - self.config.exit_height_above_ground_m
+            budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world,
+                                       bar_diameter_m=t.diameter_m, ground_z_m=ground_z)
             if not budget.ok:
                 raise PhaseFailure("plan", a.index, f"target {t.id} out of wire reach: {budget.message}")
             a.target_id, a.path_world = t.id, path

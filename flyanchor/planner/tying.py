@@ -260,6 +260,7 @@ def check_wire_budget(
     slack_factor: float = 1.1,
     p_world_bar: ArrayLike | None = None,
     bar_diameter_m: float = 0.0,
+    ground_z_m: float | None = None,
 ) -> WireBudget:
     """Wire needed to fly the path from the exit, compared with what is paid out and the winch's capacity.
 
@@ -271,6 +272,12 @@ def check_wire_budget(
     modelled as it hangs while tying: exit → over the bar → drone, plus one full wrap, i.e.
     ``slack_factor · (|bar - exit| + |wp_k - bar| + π·diameter)``. The slack keeps the wire hanging
     freely (a taut wire pulls the drone and moves the wire away from where the crossing expects it).
+
+    With ``ground_z_m`` [m; world z] as well, the slack wire between the exit and the bar is taken to
+    lie on the ground, as it does once it is paid out: down from the exit, along the ground to below
+    the bar, up to the bar — ``(z_exit - z_g) + |bar_xy - exit_xy| + (z_bar - z_g)`` instead of
+    ``slack_factor · |bar - exit|`` (an upper bound; measured in the simulator, the hanging model left
+    the drone at the end of its wire under the bar).
     """
     pts = check_points("path_world", path_world)
     if len(pts) < 1:
@@ -285,7 +292,14 @@ def check_wire_budget(
     else:
         bar = check_vector("p_world_bar", p_world_bar, 3)
         dia = check_positive("bar_diameter_m", bar_diameter_m, allow_zero=True)
-        cum = slack * (np.linalg.norm(bar - exit_) + np.linalg.norm(pts - bar, axis=1) + math.pi * dia)
+        if ground_z_m is None:
+            to_bar = slack * float(np.linalg.norm(bar - exit_))
+        else:
+            zg = float(ground_z_m)
+            if not math.isfinite(zg) or zg > min(exit_[2], bar[2]):
+                raise ValueError(f"ground_z_m must be finite and below the exit and the bar, got {ground_z_m!r}")
+            to_bar = (exit_[2] - zg) + float(np.linalg.norm(bar[:2] - exit_[:2])) + (bar[2] - zg)
+        cum = to_bar + slack * (np.linalg.norm(pts - bar, axis=1) + math.pi * dia)
         cum = np.maximum.accumulate(cum)
     need = float(cum.max())
     paid_ok = need <= paid
