@@ -2,13 +2,13 @@
 # one flying anchor. Schema: scenarios/README.md (units in the field names; angles in degrees).
 name: cliff
 description: >
-  A cliff block 1.7 m high, its face 2.0 m in front of CubiX; a bar on two short posts runs along
+  A cliff block 1.7 m high, its face 1.2 m in front of CubiX; a bar on two short posts runs along
   the top edge, 0.2 m back from the face and 0.45 m above the top (a railing the anchor can fly
   under). One anchor ties a wire to it.
 robot:
   size_m: 0.4
   mass_kg: 8.0
-  xy_m: [0.0, 0.0]
+  xy_m: [0.8, 0.0]  # 1.2 m from the face: the slack wire lying on the ground to the bar fits in 5.3 m
   yaw_deg: 0.0
   camera_mount:
     tilt_init_deg: 30.0

@@ -960,7 +960,9 @@ class Wire:
         si, s, dv, dist, pen = si[m], s[m], dv[m], dist[m], pen[m]
         nrm = self._normals(dv, dist, ab)
         w0, w1 = self._wk[si], self._wk[si + 1]
-        den = (1 - s) ** 2 * w0 + s**2 * w1
+        # a segment touching next to its fixed end would lever its free node by pen / s: bound the
+        # lever (each node moves at most ≈ 4 × the penetration)
+        den = np.maximum((1 - s) ** 2 * w0 + s**2 * w1, 0.25 * np.maximum(w0, w1))
         lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
         acc = np.zeros((len(p), 3))
         cnt = np.zeros(len(p))
@@ -1085,7 +1087,7 @@ class Wire:
                             self._nu[pushed] = 0.0
                             self._ccap[pushed] = -1
                             self._wk[pushed] = self._w[pushed]
-                        den = (1 - t) ** 2 * w0 + t**2 * w1
+                        den = np.maximum((1 - t) ** 2 * w0 + t**2 * w1, 0.25 * np.maximum(w0, w1))
                         lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
                         np.add.at(p, k, -((1 - t) * w0 * lam)[:, None] * nrm)
                         np.add.at(p, k + 1, -(t * w1 * lam)[:, None] * nrm)
@@ -1108,6 +1110,7 @@ class Wire:
             nrm[bad] = np.array([0.0, 0.0, 1.0])
         wi0, wi1, wj0, wj1 = w[i], w[i + 1], w[j], w[j + 1]
         den = (1 - s) ** 2 * wi0 + s**2 * wi1 + (1 - t) ** 2 * wj0 + t**2 * wj1
+        den = np.maximum(den, 0.25 * np.maximum(np.maximum(wi0, wi1), np.maximum(wj0, wj1)))
         lam = np.where(den > 0, pen / np.maximum(den, 1e-18), 0.0)
         acc = np.zeros_like(p)
         cnt = np.zeros(len(p))
