@@ -49,6 +49,8 @@ class MissionConfig(BaseModel):
     exit_height_above_ground_m: float = Field(0.37, ge=0.0, le=5.0, description="height of the wire exits above the ground CubiX stands on [m] (its top exits); the slack wire is budgeted as lying on that ground")
     wire_margin_m: float = Field(0.5, ge=0.0, description="wire paid out beyond the planner's need before take-off [m]")
     lock_tension_n: float = Field(8.0, gt=0.0, description="winch tension that locks the anchor [N]")
+    tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
+    tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
     drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
@@ -249,7 +251,27 @@ class MissionRunner:
         self._aim(np.mean([est[a.target_id].p_world for a in side], axis=0))
         for a in side:
             a.state, a.t_tying_start = "tying", self.rig.time_s
-        self._until("tying", lambda: all(a.sequencer is not None and a.sequencer.done for a in side), side)
+        best: dict[int, tuple[float, float]] = {}  # anchor → (closest distance to its last waypoint [m], when [s])
+
+        def finished(a: Anchor) -> bool:
+            seq = a.sequencer
+            if seq is None:
+                return False
+            if seq.done:
+                return True
+            if seq.index < seq.n_waypoints - 1:
+                return False
+            # on the way to the last waypoint (over the top again) the loop closes on the bar and the
+            # wire holds the drone short of it: no progress for tying_stall_s means the hitch has closed
+            dist = float(np.linalg.norm(seq.path_world[-1] - a.ekf.p_world))
+            d0, t0 = best.get(a.index, (math.inf, self.rig.time_s))
+            if dist < d0 - self.config.tying_stall_progress_m:
+                best[a.index] = (dist, self.rig.time_s)
+                return False
+            best.setdefault(a.index, (dist, self.rig.time_s))
+            return self.rig.time_s - t0 >= self.config.tying_stall_s
+
+        self._until("tying", lambda: all(finished(a) for a in side), side)
         self._enter("tension " + ",".join(str(a.index) for a in side))
         for a in side:
             w = self.rig.winches[a.index]
