@@ -851,7 +851,8 @@ class Wire:
         starts = np.concatenate([[idx[0]], idx[br + 1]])
         ends = np.concatenate([idx[br], [idx[-1]]])
         cum = np.concatenate([[0.0], np.cumsum(self._rest)])
-        fixed = np.nonzero(self._wk == 0.0)[0]
+        # legs reach to the truly fixed nodes (exit, kinematic anchor): the pins beyond slide too
+        fixed = np.nonzero(self._w == 0.0)[0]
         moved: list[NDArray[np.intp]] = []
         for a, b in zip(starts.tolist(), ends.tolist()):
             if a < 1 or b > N - 2 or b - a < 1:
