@@ -272,6 +272,12 @@ class MissionRunner:
             return self.rig.time_s - t0 >= self.config.tying_stall_s
 
         self._until("tying", lambda: all(finished(a) for a in side), side)
+        for a in side:
+            # tensioning: the drone only damps its velocity (no position hold), so the winding wire drags
+            # it back onto the bar, where its hook catches on the crossing
+            a.state = "tension"
+            if a.t_tying_done is None:
+                a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))
         for a in side:
             w = self.rig.winches[a.index]
