@@ -106,6 +106,14 @@ def test_judge_accepts_the_planned_wrap(full_wrap: Wire) -> None:
     assert r.tension_reached_n >= 18.0
 
 
+def test_planned_wrap_holds_cubix_weight(full_wrap: Wire) -> None:
+    """CubiX (8 kg in the scenes, < 18 kg by design) can hang on the tie: wound to 150 N it holds."""
+    r = judge_tie(full_wrap, BAR, hold_tension_n=150.0, hold_time_s=0.5, max_wind_time_s=6.0)
+    assert r.tied, r.reason
+    assert r.tension_reached_n >= 135.0
+    assert r.slip_m < 0.05
+
+
 def test_judge_rejects_half_wrap(half_wrap: Wire) -> None:
     r = judge_tie(half_wrap, BAR, hold_tension_n=20.0, hold_time_s=0.3, max_wind_time_s=3.0)
     assert not r.tied
