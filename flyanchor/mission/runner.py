@@ -268,7 +268,6 @@ class MissionRunner:
             if dist < d0 - self.config.tying_stall_progress_m:
                 best[a.index] = (dist, self.rig.time_s)
                 return False
-            best.setdefault(a.index, (dist, self.rig.time_s))
             return self.rig.time_s - t0 >= self.config.tying_stall_s
 
         self._until("tying", lambda: all(finished(a) for a in side), side)

@@ -28,7 +28,10 @@ nodes (segment)            wires        outer steps/s (× real time)
 126, 2 substeps            1            ≈ 390 (0.78 ×)
 =========================  ===========  ==============================
 
-The cost is numpy call overhead (≈ 100 small array operations per substep), hardly N. Why
+The cost is numpy call overhead (≈ 100 small array operations per substep), hardly N. (That
+table predates the bar contacts inside the chain solve; re-measured afterwards, with the chain
+solve and contact forces compiled by numba: 251 nodes (2 cm), 1 wire ≈ 155–175 outer steps/s,
+0.3× real time, machine loaded.) Why
 still this choice: the variable rest length is a hard requirement (winding is how CubiX moves)
 and only the numpy rope has it; the flexcomp's speed does not help if every length change needs a
 recompile. It is *not* fast enough for the four-wire scene in real time yet; the next steps are
@@ -58,12 +61,19 @@ Model
   the stiffness is capped so that force coupling with a 90 g drone at a 2 ms MuJoCo step stays
   stable). Tension in segment k is λ_k / h² [N]; the end tensions are averaged over the substeps.
 * **Bending** is neglected (a thin braid).
-* **Contacts** with :class:`Capsule` (bars, branches, trunks), :class:`Box` (walls, CubiX) and
-  :class:`Plane` (ground): nodes are projected out of the primitive inflated by the rope radius;
-  for capsules also the interior of each segment (segment–axis closest points), so a 4 cm segment
-  cannot cut through a 2 cm bar. Coulomb friction acts on each node's tangential displacement over
-  the substep (static: cancelled while below μ_s × penetration; dynamic: reduced by μ_d ×
-  penetration), which gives the capstan effect on a wrapped bar.
+* **Bar contacts** (:class:`Capsule`: bars, branches, trunks) are inside the chain solve: a node
+  whose prediction (or whose motion over the substep) reaches a capsule is put on its surface at
+  R_c = (R + r) / cos(l / 2(R + r)) and *pinned* (zero mobility, so the tension may differ on its
+  two sides). After every solve Coulomb's law decides: a node the wire pulls off the bar (N ≤ 0)
+  is freed; a node whose tangential force exceeds μ·N slides along it; a whole run of pinned
+  nodes slides along its path when its end tensions break the capstan law T₂ ≤ e^{μθ}·T₁
+  (``tests/test_sim_wire.py``: one turn holds 1:6 and slips at 1:20). The wire inside the exit's
+  fairlead (``exit_free_length_m``) and a flying drone's own tail (``hook_exclusion_m``) never pin.
+* **Other contacts** with :class:`Box` (walls, CubiX) and :class:`Plane` (ground), and capsule
+  penetrations of unpinned nodes and segment interiors: nodes are projected out of the primitive
+  inflated by the rope radius; on boxes and planes Coulomb friction acts on each node's tangential
+  displacement over the substep (static: cancelled while below μ_s × penetration; dynamic: reduced
+  by μ_d × penetration).
 * **Self-contact** between non-adjacent segments (candidate pairs from a ``cKDTree`` on segment
   midpoints): their closest points are kept ≥ ``self_contact_thickness_m`` apart, so the wire's
   crossing over a bar exists physically.
@@ -75,14 +85,10 @@ Model
 
 Known limitations
 -----------------
-* A wire under tension around a thin bar: the segment–bar projection (after the chain solve)
-  and the chain solve fight, leaving a few segments next to the bar transiently stretched by
-  10–25 % at a few N of tension (the reported tension is the chain's, so it stays right), and
-  the capstan friction comes out much weaker than e^{μθ}.
-* So far the planner's wrap does not lock: under winch tension the hook is dragged onto the bar
-  but the turn slides off instead of catching on the crossing (the tie judge's acceptance test
-  is an expected failure). Candidates: contacts inside the chain solve, finer segments near the
-  bar, a hook that grips the wire it touches.
+* A wire slipping fast over a bar stretches transiently by up to ≈ 5 % (the run slides are
+  quasi-static, at most half a segment a pass). Self-contact has no friction.
+* Box and plane contacts keep the displacement friction above, which fights the chain solve: a
+  wire resting on CubiX jitters at a few cm/s and does not fall asleep.
 * Boxes collide with nodes only (no segment interiors); self-contact is resolved only near
   capsules (``self_contact_margin_m``); a rope dragged very fast (> ~5 m/s) into a taut state
   stretches past the 1 % tolerance, as a real elastic line with this EA would.
@@ -380,7 +386,6 @@ class Wire:
     def _set_paid_out(self, L: float) -> None:
         """Realise paid-out length L [m] at the exit segment, inserting/removing nodes."""
         L = max(float(L), 1e-4)
-        changed = False
         tail = float(self._rest[1:].sum())
         r0 = L - tail
         while r0 > 1.5 * self.l_seg:
@@ -398,7 +403,6 @@ class Wire:
             self._stick = np.insert(self._stick, 1, False)
             self._sliding = np.insert(self._sliding, 1, False)
             r0 -= self.l_seg
-            changed = True
         while r0 < 0.5 * self.l_seg and len(self._x) > 2:
             # node 1 goes onto the drum: merge segments 0 and 1
             r0 += self._rest[1]
@@ -409,10 +413,8 @@ class Wire:
             self._mu_prev = np.delete(self._mu_prev, 1)
             self._stick = np.delete(self._stick, 1)
             self._sliding = np.delete(self._sliding, 1)
-            changed = True
         self._rest[0] = max(r0, 1e-4)
-        if changed or True:
-            self._update_masses()
+        self._update_masses()  # the exit segment's rest length changed even without a node change
 
     # ------------------------------------------------------------------ stepping
     def step(
@@ -732,8 +734,7 @@ class Wire:
                 # deep inside, or on the far side of where it came from: it leaves on its own side
                 deep = (dist < 0.5 * R) | (np.einsum("ij,ij->i", dv, dvx) < 0.0)
                 if deep.any():
-                    tx = np.clip((x_side[sel[deep]] - a) @ ab / ab2, 0.0, 1.0)
-                    dv[deep] = x_side[sel[deep]] - (a + tx[:, None] * ab)
+                    dv[deep] = dvx[deep]
                     dist[deep] = np.linalg.norm(dv[deep], axis=1)
             dist = np.maximum(dist, 1e-12)
             nrm = dv / dist[:, None]
@@ -891,7 +892,7 @@ class Wire:
 
     # ------------------------------------------------------------------ contacts
     def _collide(self, p: NDArray[np.float64], x_start: NDArray[np.float64], friction: bool) -> None:
-        dyn = self._dyn_contact & (self._w > 0)
+        dyn = self._dyn_contact
         self._near_mask = np.zeros(len(p), dtype=bool)
         for prim in self._near_obstacles:
             if isinstance(prim, Capsule):
