@@ -268,3 +268,23 @@ def test_compiled_contact_forces_equal_the_numpy_reference(free: bool) -> None:
     ref = w._contact_forces_reference(nodes, 5e-4, f, idx)
     for a, b in zip(got, ref):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_slack_wire_falls_off_the_underside_of_a_bar() -> None:
+    """Gravity frees wire from the bottom of a bar: nothing presses it there (regression: the
+    capture gap put lifted nodes back on the surface every substep, so slack stuck like velcro)."""
+    bar = Capsule(np.array([0.0, -1.0, 1.0]), np.array([0.0, 1.0, 1.0]), 0.02)
+    z_bottom = 1.0 - 0.0215
+    rise = np.stack([np.linspace(-0.6, 0.0, 30), np.zeros(30), np.linspace(0.6, z_bottom, 30)], axis=1)
+    under = np.stack([np.zeros(16), np.linspace(0.02, 0.3, 16), np.full(16, z_bottom)], axis=1)
+    drop = np.stack([np.zeros(15), np.full(15, 0.3), np.linspace(0.96, 0.72, 15)], axis=1)
+    pts = np.concatenate([rise, under, drop])
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) * 1.02
+    w = Wire(len(pts), WireParams(), p_world_exit=pts[0], p_world_anchor=pts[-1], paid_out_m=length,
+             nodes_world=pts, obstacles=[bar, Plane()])
+    for _ in range(500):  # 1 s, both ends held
+        w.step(0.002, pts[0], pts[-1])
+    rel = w.nodes_world - np.array([0.0, 0.0, 1.0])
+    on_underside = (np.hypot(rel[:, 0], rel[:, 2]) < 0.03) & (rel[:, 2] < -0.01)
+    assert int(on_underside.sum()) == 0
+    assert float(w.nodes_world[:, 2].min()) < 0.9  # the slack hangs below the bar

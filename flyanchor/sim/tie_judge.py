@@ -190,7 +190,7 @@ def judge_tie(
     p_world_exit: ArrayLike | None = None,
     hold_tension_n: float = 20.0,
     hold_time_s: float = 1.0,
-    settle_time_s: float = 0.5,
+    settle_time_s: float = 1.0,
     max_wind_time_s: float = 10.0,
     dt: float = 0.002,
     min_turns: float = 1.0,

@@ -301,6 +301,7 @@ class Wire:
         self._mu = np.zeros(n - 1)
         self._mu_prev = np.zeros(n - 1)
         self._stick = np.zeros(n, dtype=bool)
+        self._lifted = np.zeros(n, dtype=bool)
         self._sliding = np.zeros(n, dtype=bool)
         self.obstacles: list[Primitive] = list(obstacles)
         self._free_anchor = False
@@ -401,6 +402,7 @@ class Wire:
             self._mu = np.insert(self._mu, 1, self._mu[0])
             self._mu_prev = np.insert(self._mu_prev, 1, self._mu_prev[0])
             self._stick = np.insert(self._stick, 1, False)
+            self._lifted = np.insert(self._lifted, 1, False)
             self._sliding = np.insert(self._sliding, 1, False)
             r0 -= self.l_seg
         while r0 < 0.5 * self.l_seg and len(self._x) > 2:
@@ -412,6 +414,7 @@ class Wire:
             self._mu = np.delete(self._mu, 1)
             self._mu_prev = np.delete(self._mu_prev, 1)
             self._stick = np.delete(self._stick, 1)
+            self._lifted = np.delete(self._lifted, 1)
             self._sliding = np.delete(self._sliding, 1)
         self._rest[0] = max(r0, 1e-4)
         self._update_masses()  # the exit segment's rest length changed even without a node change
@@ -654,6 +657,10 @@ class Wire:
         cmask = np.zeros(N, dtype=bool)
         ccap = np.full(N, -1, dtype=np.intp)
         prev = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
+        # a node the wire lifted off a bar in the last substep is caught again only when it really
+        # reaches the surface: the capture gap alone would put it back every substep (slack wire
+        # would stick to a bar's underside, since a node falls ≈ g h² ≪ the gap per substep)
+        lifted = self._lifted.copy() if len(self._lifted) == N else np.zeros(N, dtype=bool)
         if len(self._sliding) != N:
             self._sliding = np.zeros(N, dtype=bool)
         dyn = self._w > 0
@@ -681,7 +688,7 @@ class Wire:
             t = np.clip((p - a) @ ab / ab2, 0.0, 1.0)
             dv = p - (a + t[:, None] * ab)
             dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
-            reach = Rc - r_wire + self._radius + gap
+            reach = Rc - r_wire + self._radius + np.where(lifted, 0.0, gap)
             m = dyn & ~cmask & (dist < reach)
             # a fast node whose motion x → p passes through the bar is caught too (no tunnelling)
             far = np.nonzero(dyn & ~cmask & ~m)[0]
@@ -704,6 +711,7 @@ class Wire:
         self._cmask, self._nu, self._ccap = cmask, nu, ccap
         self._project_capsule_contacts(p, x_side=x)
         self._stick = cmask.copy()
+        self._lifted = lifted & ~cmask  # until it touches the bar again
         self._slid = np.zeros(N, dtype=bool)
         wk = self._w.copy()
         wk[cmask] = 0.0
@@ -818,6 +826,7 @@ class Wire:
             free = idx[lift]
             self._cmask[free] = False
             self._stick[free] = False
+            self._lifted[free] = True
             self._nu[free] = 0.0
             self._ccap[free] = -1
             self._contact_N[free] = 0.0
@@ -1086,6 +1095,7 @@ class Wire:
                         if len(pushed):
                             self._cmask[pushed] = False
                             self._stick[pushed] = False
+                            self._lifted[pushed] = True
                             self._nu[pushed] = 0.0
                             self._ccap[pushed] = -1
                             self._wk[pushed] = self._w[pushed]
