@@ -142,7 +142,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", nargs="?", default="four_frames", help="scenario name (cliff, tree, four_frames) or YAML path")
     p.add_argument("--detector", default="yolo", help="'yolo' (the shipped model), 'oracle' (simulation only) or a YOLO ONNX model path")
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
-                   help="drone link: 'sim' in-process lock-step (deterministic); 'udp' is not available yet")
+                   help="drone link: 'sim' in-process lock-step (deterministic); 'udp' every drone through DJITelloPy and "
+                        "the Tello SDK emulator on loopback (127.0.0.2, 127.0.0.3, ...; simulated time, not bit-deterministic)")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
     p.add_argument("--record-camera-hz", type=float, default=RecordingConfig().camera_rate_hz,

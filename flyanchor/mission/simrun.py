@@ -2,9 +2,11 @@
 write the outputs (``report.json``, trajectory figures, MCAP recording, trace).
 
 :func:`run_simulated_mission` is what ``flyanchor run`` and ``flyanchor eval`` call. The link is
-``sim``: in-process, lock-step simulated time, deterministic per seed. ``udp`` (every drone through
-DJITelloPy and the Tello SDK emulator, wall-clock time) is refused with :class:`LinkNotAvailable`:
-the runner drives a lock-step rig and a wall-clock rig over UDP is not written yet.
+``sim`` (:class:`~flyanchor.mission.rig.SimRig`: in-process, lock-step simulated time,
+deterministic per seed) or ``udp`` (:class:`~flyanchor.mission.udp_rig.UdpSimRig`: every drone
+flown through DJITelloPy and the real :class:`~flyanchor.hardware.tello.TelloLink` over loopback
+UDP to the project's Tello SDK 2.0 emulator at ``127.0.0.2``, ``127.0.0.3``, … with the state on a
+free loopback UDP port; still simulated time, synchronised with the emulators, but not bit-deterministic).
 
 Outputs in ``out_dir`` (when given): ``report.json`` (see :mod:`flyanchor.mission.report`),
 ``trajectory_top.png``, ``trajectory_side.png``, ``anchor_error.png``, ``winches.png``
@@ -23,7 +25,7 @@ from typing import Any, Callable, Union
 
 from flyanchor.mission.recorder import RecordingConfig
 
-__all__ = ["DETECTOR_CHOICES", "LinkNotAvailable", "check_link", "resolve_detector_spec", "run_simulated_mission"]
+__all__ = ["DETECTOR_CHOICES", "LINK_CHOICES", "LinkNotAvailable", "check_link", "resolve_detector_spec", "run_simulated_mission"]
 
 #: Named detectors; anything else is taken as a path to a YOLO ONNX model.
 DETECTOR_CHOICES: tuple[str, ...] = ("yolo", "oracle")
@@ -33,19 +35,30 @@ DETECTOR_CHOICES: tuple[str, ...] = ("yolo", "oracle")
 DetectorSpec = Union[str, Path, Callable[[Any], Any]]
 
 
+#: Drone links a simulated mission can run over.
+LINK_CHOICES: tuple[str, ...] = ("sim", "udp")
+
+
 class LinkNotAvailable(ValueError):
-    """The requested drone link cannot run the mission (yet)."""
+    """The requested drone link cannot run the mission (kept for callers; every link of :data:`LINK_CHOICES` runs)."""
 
 
 def check_link(link: str) -> str:
-    """``link`` if the mission can run over it: ``"sim"``; ``"udp"`` raises :class:`LinkNotAvailable`, anything else ValueError."""
-    if link == "sim":
+    """``link`` if the mission can run over it (one of :data:`LINK_CHOICES`), else ValueError naming it."""
+    if link in LINK_CHOICES:
         return link
+    raise ValueError(f"link must be one of {list(LINK_CHOICES)}, got {link!r}")
+
+
+def _build_rig(world: Any, link: str) -> Any:
+    """The rig of ``link`` over ``world`` (the caller closes it; a ``udp`` rig is connected on return)."""
     if link == "udp":
-        raise LinkNotAvailable("link 'udp' is not available yet: the mission runner drives a lock-step simulated rig; "
-                               "flying every drone through DJITelloPy and the Tello SDK emulator needs a wall-clock UDP "
-                               "rig that is not written yet. Use --link sim.")
-    raise ValueError(f"link must be 'sim' or 'udp', got {link!r}")
+        from flyanchor.mission.udp_rig import UdpSimRig
+
+        return UdpSimRig(world)
+    from flyanchor.mission.rig import SimRig
+
+    return SimRig(world)
 
 
 def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
@@ -101,7 +114,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
-    ``link``: only ``"sim"`` (``"udp"`` raises :class:`LinkNotAvailable`). ``camera_rate_hz`` [Hz]
+    ``link``: ``"sim"`` (in-process) or ``"udp"`` (DJITelloPy + the Tello SDK emulator on loopback, see
+    :mod:`flyanchor.mission.udp_rig`); the report's ``link`` says which. ``camera_rate_hz`` [Hz]
     overrides the scene's camera rate. ``stack_config``: a YAML path, a
     :class:`~flyanchor.config.StackConfig` or None (the shipped default). ``out_dir``: where the outputs go (None = nothing written).
     ``record``: recording settings (None = no MCAP); ``figures``: write the PNGs (needs ``out_dir``).
@@ -124,7 +138,6 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     from flyanchor.mission.mcap_writer import FoxgloveMcapWriter
     from flyanchor.mission.recorder import MissionRecorder
     from flyanchor.mission.report import check_report, write_json
-    from flyanchor.mission.rig import SimRig
     from flyanchor.mission.runner import MissionConfig, MissionRunner
     from flyanchor.mission.score import TruthRecorder, score
     from flyanchor.sim.world import SimWorld
@@ -144,7 +157,9 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         if record is not None:
             writer = stack_cm.enter_context(FoxgloveMcapWriter(out / "recording.mcap", compression=record.compression))
             outputs["recording"] = "recording.mcap"
-        rig = SimRig(world)
+        rig = _build_rig(world, link)
+        if hasattr(rig, "close"):
+            stack_cm.callback(rig.close)  # before world.close: udp links land and release their sockets first
         truth = TruthRecorder(world)
         rig.on_wait.append(truth)
         det = _build_detector(detector, model_path, world)
