@@ -2,7 +2,21 @@
 
 Rendering is headless through EGL: this module sets ``MUJOCO_GL=egl`` unless the caller chose a
 backend (software Mesa on a CPU machine; the Debian packages ``libegl1`` and ``libgl1-mesa-dri``
-must be installed — OSMesa is not used). Shadows, reflections and multisampling are off for speed.
+must be installed — OSMesa is not used). Shadows, reflections, fog and multisampling are off for speed.
+
+One RGB-D frame is one scene render: :meth:`D455Camera.render` draws the scene once
+(``mjv_updateScene`` → ``mjr_render``) and reads the colour and depth buffers of that same pass with
+one ``mjr_readPixels``, into buffers reused across frames (the returned images are fresh copies).
+The depth buffer (reversed Z, ``mjDEPTH_ZEROFAR``) is turned into metric z-depth with the formula of
+``mujoco.Renderer`` (float64, znear/zfar = ``vis.map.znear/zfar · stat.extent``, rows flipped), so
+``rgb`` equals ``mujoco.Renderer``'s RGB render and ``depth_m`` its depth render where something is
+seen. Two things of the RGB pass differ from the Renderer's separate depth pass (drawn in
+segmentation mode): the skybox writes depth — it is a prism ≈ 0.7·zfar from the camera, so a pixel
+whose ray reaches it (:data:`SKYBOX_RADIUS_FRACTION`, :data:`SKY_MARGIN`; ≈ 0.6955·zfar = 69.6 m in
+the built scenes, beyond the range gate of ≤ 50 m) counts as seeing nothing, and geometry behind it
+is hidden by the sky in the RGB image anyway — and transparent geoms (alpha < 1; none in the built
+scenes) do not write depth, so depth sees through them. :meth:`D455Camera.render_depth_true` (labels,
+tests) still renders depth in segmentation mode, as ``mujoco.Renderer`` does.
 
 Frames and units: images are (H, W) row-major, pixel (v, u) = (row, column), OpenCV pixel-centre
 convention (see :mod:`flyanchor.recognition.camera_model`). ``depth_m`` is z-depth along the optical
@@ -27,6 +41,7 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -40,6 +55,19 @@ from flyanchor.sim.mjcf import CAMERA_GEOM_GROUPS, D455_CAMERA_NAME, SceneIndex,
 from flyanchor.sim.scenario import DepthNoiseSpec  # noqa: E402
 from flyanchor.synthetic.raycast import d455_depth_sigma  # noqa: E402
 from flyanchor.validate import check_int_at_least, check_positive  # noqa: E402
+
+#: MuJoCo draws the skybox (after the opaque geoms, depth writes on) as its built-in cylinder — a
+#: prism of ``vis.quality.numslices`` sides — of radius and half-height this fraction of zfar around
+#: the camera: its nearest point is ``0.7 · cos(π / numslices) · zfar`` away.
+SKYBOX_RADIUS_FRACTION = 0.7
+#: Relative margin below the skybox's nearest distance under which a pixel of the single-pass
+#: render sees geometry (float rounding of the ray length is ~1e-6).
+SKY_MARGIN = 1e-4
+#: Pixels whose z-depth [m] is at least this fraction of zfar see nothing (the depth buffer's clear
+#: value maps to zfar).
+FAR_FRACTION = 0.999
+#: Maximum number of geoms of the camera's scene (model geoms + the ``scene_hook``'s extra geoms).
+MAX_SCENE_GEOMS = 10000
 
 
 @dataclass(frozen=True)
@@ -89,6 +117,19 @@ def depth_edge_mask(depth_true_m: NDArray[np.floating], hit: NDArray[np.bool_], 
     return edge
 
 
+def _owned_gl_context_class() -> type | None:
+    """The GL context class of the MUJOCO_GL backend, with its ``__del__`` disabled: the camera frees
+    its ``MjrContext`` (with the context current) and then the context itself, in that order, even
+    when the garbage collector finalises both in one cycle. None when rendering is disabled."""
+    base = getattr(mujoco, "GLContext", None)
+    if not isinstance(base, type):
+        return None
+    return type(f"_D455{base.__name__}", (base,), {"__del__": lambda self: None})
+
+
+_GL_CONTEXT_CLASS = _owned_gl_context_class()
+
+
 class D455Camera:
     """Renders RGB-D frames from a MuJoCo camera (default ``d455``) at ``rate_hz``.
 
@@ -124,19 +165,56 @@ class D455Camera:
         self.period_s = 1.0 / self.rate_hz
         self.noise = noise if noise is not None else DepthNoiseSpec()
         self.intrinsics = model_camera_intrinsics(model, self.camera_id, self.width, self.height)
+        projection = getattr(model, "cam_projection", getattr(model, "cam_orthographic", None))
+        if projection is not None and int(projection[self.camera_id]) != 0:
+            raise ValueError(f"camera {camera_name!r} is orthographic; the D455 model needs a perspective camera")
         self._rng = np.random.default_rng(seed)
-        self._renderer = mujoco.Renderer(model, self.height, self.width)
-        flags = self._renderer.scene.flags
+        self._next_s = 0.0
+        #: Optional callback that adds geoms to the scene after ``mjv_updateScene`` (e.g. the simulated
+        #: wires, which are not MuJoCo bodies). Called with the camera's ``MjvScene``.
+        self.scene_hook: Callable[[mujoco.MjvScene], None] | None = None
+
+        # GL context + MuJoCo render context, set up as mujoco.Renderer does (offscreen buffer,
+        # reversed-Z depth read-back), so that the images match its renders.
+        self._gl_context = _GL_CONTEXT_CLASS(self.width, self.height) if _GL_CONTEXT_CLASS is not None else None
+        self._mjr_context: mujoco.MjrContext | None = None
+        self._make_current()
+        self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._viewport = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._scene = mujoco.MjvScene(model, maxgeom=MAX_SCENE_GEOMS)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_FOG):
-            flags[flag] = 0
+            self._scene.flags[flag] = 0
+        self._mjv_camera = mujoco.MjvCamera()
+        self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._mjv_camera.fixedcamid = self.camera_id
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = [1 if g in geom_groups else 0 for g in range(len(self._option.geomgroup))]
         self._option.sitegroup[:] = 0
-        self._next_s = 0.0
-        #: Optional callback that adds geoms to the scene after ``update_scene`` (e.g. the simulated
-        #: wires, which are not MuJoCo bodies). Called with the renderer's ``MjvScene``.
-        self.scene_hook: Callable[[mujoco.MjvScene], None] | None = None
+        # Read-back buffers, reused by every frame; rows bottom-up (OpenGL) when a GL context is ours.
+        self._rgb_gl = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._depth_gl = np.empty((self.height, self.width), dtype=np.float32)
+        self._depth_f64 = np.empty((self.height, self.width), dtype=np.float64)
+
+        # Depth-buffer value → metric z-depth, exactly as mujoco.Renderer: its float32 glFrustum
+        # coefficients, transformed for reversed Z, applied in float64: z = d / (buffer + c).
+        self._znear_m = float(model.vis.map.znear * model.stat.extent)
         self._zfar_m = float(model.vis.map.zfar * model.stat.extent)
+        zfar, znear = np.float32(self._zfar_m), np.float32(self._znear_m)
+        c_coef = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
+        d_coef = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+        self._depth_c = np.float64(c_coef)
+        self._depth_d = np.float64(d_coef)
+        # Per-pixel z-depth [m] (H, W) float32 from which on a pixel of the single-pass render sees
+        # the skybox: its ray has reached the skybox's nearest point, less SKY_MARGIN.
+        numslices = max(3, int(model.vis.quality.numslices))
+        sky_ray_m = SKYBOX_RADIUS_FRACTION * math.cos(math.pi / numslices) * (1.0 - SKY_MARGIN) * self._zfar_m
+        K = self.intrinsics
+        x2 = ((np.arange(self.width) - K.cx) / K.fx) ** 2
+        y2 = ((np.arange(self.height) - K.cy) / K.fy) ** 2
+        ray_per_z = np.sqrt(1.0 + x2[None, :] + y2[:, None])
+        self._sky_z_m: NDArray[np.float32] = (sky_ray_m / ray_per_z).astype(np.float32)
 
     @classmethod
     def from_scenario(cls, model: mujoco.MjModel, index: SceneIndex, seed: int | None = None) -> "D455Camera":
@@ -158,35 +236,71 @@ class D455Camera:
 
     # -- rendering -------------------------------------------------------------------------------------
 
-    def _update(self, data: mujoco.MjData, extra_geoms: bool = True) -> None:
-        self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._option)
+    def _make_current(self) -> None:
+        if self._gl_context is not None:
+            self._gl_context.make_current()
+
+    def _draw(self, data: mujoco.MjData, *, extra_geoms: bool = True, segment: bool = False) -> None:
+        """Update the scene from ``data`` (plus the ``scene_hook``'s geoms when ``extra_geoms``) and
+        render it into the offscreen buffer; ``segment`` draws flat id colours (segmentation mode, as
+        mujoco.Renderer uses for its depth and segmentation renders)."""
+        if self._mjr_context is None:
+            raise RuntimeError("the camera is closed")
+        mujoco.mjv_updateScene(self.model, data, self._option, None, self._mjv_camera,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
         if extra_geoms and self.scene_hook is not None:
-            self.scene_hook(self._renderer.scene)
-
-    def _depth_raw(self) -> NDArray[np.float32]:
-        self._renderer.enable_depth_rendering()
+            n_model = self._scene.ngeom
+            self.scene_hook(self._scene)
+            if segment:
+                # Segmentation mode draws only geoms with segid >= 0, and mjv_initGeom leaves segid as
+                # it was (uninitialised scene memory): number the hook's geoms as mjv_updateScene does.
+                for i in range(n_model, self._scene.ngeom):
+                    self._scene.geoms[i].segid = i
+        self._make_current()
+        flags = self._scene.flags
+        saved = flags.copy()
+        if segment:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+            flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
         try:
-            return self._renderer.render()
+            mujoco.mjr_render(self._viewport, self._scene, self._mjr_context)
         finally:
-            self._renderer.disable_depth_rendering()
+            np.copyto(flags, saved)
 
-    def _true_depth(self, raw: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-        hit = raw < 0.999 * self._zfar_m
-        return np.where(hit, raw, np.float32(0.0)).astype(np.float32, copy=False), hit
+    def _upright(self, image_gl: NDArray) -> NDArray:
+        """A fresh top-down copy of a read-back buffer ((H, W) or (H, W, 3), rows bottom-up when the
+        GL context is ours, as mujoco.Renderer flips them)."""
+        return (image_gl[::-1] if self._gl_context is not None else image_gl).copy()
+
+    def _metric_depth(self) -> NDArray[np.float32]:
+        """The read-back depth buffer → z-depth (H, W) float32 [m], rows top-down; nothing seen ≈ zfar."""
+        raw = self._depth_gl[::-1] if self._gl_context is not None else self._depth_gl
+        z64 = self._depth_f64
+        np.add(raw, self._depth_c, out=z64)
+        np.divide(self._depth_d, z64, out=z64)
+        return z64.astype(np.float32)
 
     def render_rgb(self, data: mujoco.MjData) -> NDArray[np.uint8]:
         """RGB image (H, W, 3) uint8 only."""
-        self._update(data)
-        return self._renderer.render()
+        self._draw(data)
+        mujoco.mjr_readPixels(self._rgb_gl, None, self._viewport, self._mjr_context)
+        return self._upright(self._rgb_gl)
 
     def render_depth_true(self, data: mujoco.MjData) -> NDArray[np.float32]:
         """Noise-free z-depth (H, W) [m] of everything the camera sees (0 = nothing), no range gate.
-        Simulator truth, for tests and labels only."""
-        self._update(data)
-        return self._true_depth(self._depth_raw())[0]
+        Simulator truth, for tests and labels only (a segmentation-mode pass, as mujoco.Renderer's
+        depth render: no skybox, transparent geoms write depth; the ``scene_hook``'s geoms included)."""
+        self._draw(data, segment=True)
+        mujoco.mjr_readPixels(None, self._depth_gl, self._viewport, self._mjr_context)
+        z = self._metric_depth()
+        z[z >= FAR_FRACTION * self._zfar_m] = 0.0
+        return z
 
     def add_depth_noise(self, depth_true_m: NDArray[np.float32], hit: NDArray[np.bool_] | None = None) -> NDArray[np.float32]:
-        """Apply the D455 model to a true z-depth image (H, W) [m] → measured depth (H, W) float32 [m], 0 = invalid."""
+        """Apply the D455 model to a true z-depth image (H, W) [m] → measured depth (H, W) float32 [m], 0 = invalid.
+
+        ``hit`` (H, W) bool: the pixels that see something (default: ``depth_true_m > 0``); the
+        values of ``depth_true_m`` outside it are ignored."""
         n = self.noise
         z = np.asarray(depth_true_m, dtype=np.float32)
         hit = z > 0 if hit is None else hit
@@ -212,10 +326,13 @@ class D455Camera:
         return out
 
     def render(self, data: mujoco.MjData) -> RgbdFrame:
-        """Render one aligned RGB-D frame at ``data.time`` (kinematics in ``data`` must be current)."""
-        self._update(data)
-        rgb = self._renderer.render()
-        z, hit = self._true_depth(self._depth_raw())
+        """Render one aligned RGB-D frame at ``data.time`` (kinematics in ``data`` must be current):
+        one scene render, both buffers read back at once (see the module docstring)."""
+        self._draw(data)
+        mujoco.mjr_readPixels(self._rgb_gl, self._depth_gl, self._viewport, self._mjr_context)
+        rgb = self._upright(self._rgb_gl)
+        z = self._metric_depth()  # sky pixels hold the skybox's depth: masked out by ``hit``
+        hit = z < self._sky_z_m
         depth = self.add_depth_noise(z, hit)
         t = float(data.time)
         self._next_s = (math.floor(t / self.period_s + 1e-9) + 1.0) * self.period_s
@@ -228,20 +345,39 @@ class D455Camera:
         if level not in ("geom", "body"):
             raise ValueError(f"level must be 'geom' or 'body', got {level!r}")
         # Only model geoms: the hook's extra geoms (wires) have no model id to segment by.
-        self._update(data, extra_geoms=False)
-        self._renderer.enable_segmentation_rendering()
-        try:
-            seg = self._renderer.render()
-        finally:
-            self._renderer.disable_segmentation_rendering()
-        ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
+        self._draw(data, extra_geoms=False, segment=True)
+        mujoco.mjr_readPixels(self._rgb_gl, None, self._viewport, self._mjr_context)
+        # IDCOLOR pixels encode segid + 1 (0 = background) as r + 256·g + 65536·b, like mujoco.Renderer.
+        rgb = self._upright(self._rgb_gl).astype(np.int32)
+        segimage = rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16)
+        lut = np.full(self._scene.ngeom + 1, -1, dtype=np.int32)
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for g in self._scene.geoms[: self._scene.ngeom]:
+            if g.segid >= 0 and g.objtype == geom_type:
+                lut[g.segid + 1] = g.objid
+        ids = lut[segimage]
         if level == "body":
             ids = np.where(ids >= 0, self.model.geom_bodyid[np.maximum(ids, 0)], -1).astype(np.int32)
         return ids
 
     def close(self) -> None:
-        """Free the renderer's GL context."""
-        self._renderer.close()
+        """Free the MuJoCo render context and the GL context (idempotent)."""
+        gl, mjr = getattr(self, "_gl_context", None), getattr(self, "_mjr_context", None)
+        self._mjr_context = None
+        self._gl_context = None
+        if mjr is not None:
+            if gl is not None and hasattr(gl, "as_current"):
+                with gl.as_current():  # restores whichever context was current
+                    mjr.free()
+            else:
+                if gl is not None:
+                    gl.make_current()
+                mjr.free()
+        if gl is not None:
+            gl.free()
+
+    def __del__(self) -> None:
+        self.close()
 
     def __enter__(self) -> "D455Camera":
         return self
