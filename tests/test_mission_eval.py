@@ -128,13 +128,14 @@ def test_default_detector_is_the_shipped_yolo_model() -> None:
         resolve_detector_spec("missing.onnx")
 
 
-def test_udp_link_and_unknown_detector_are_refused_before_anything_runs(tmp_path: Path, capsys) -> None:
+def test_unknown_link_and_detector_are_refused_before_anything_runs(tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
-    assert main(["run", "cliff", "--link", "udp", "--out", str(out)]) == 2
-    assert "not available yet" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # argparse: --link is sim or udp
+        main(["run", "cliff", "--link", "serial", "--out", str(out)])
+    assert "serial" in capsys.readouterr().err
     assert main(["run", "cliff", "--detector", str(tmp_path / "nope.onnx"), "--out", str(out)]) == 2
     assert "nope.onnx" in capsys.readouterr().out
-    assert main(["eval", "cliff", "--link", "udp", "--seeds", "1", "--out", str(tmp_path / "e.json")]) == 2
+    assert main(["eval", "cliff", "--detector", str(tmp_path / "nope.onnx"), "--seeds", "1", "--out", str(tmp_path / "e.json")]) == 2
     assert not out.exists() and not (tmp_path / "e.json").exists()
 
 

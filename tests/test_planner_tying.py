@@ -169,3 +169,28 @@ def test_config_and_argument_validation() -> None:
         plan_tying_path_target(-0.05)
     with pytest.raises(ValueError, match="T_world_target"):
         plan_tying_path_world(np.eye(3), 0.05)
+
+
+def test_second_pass_follows_the_standing_part() -> None:
+    """Parallel second pass for a shallow standing part, riding turn (waypoint 5 back across the
+    first turn) for a steep one; unknown exit → parallel; forced modes override."""
+    from flyanchor.planner.tying import TyingPlanConfig, standing_part_is_steep
+
+    cfg = TyingPlanConfig()
+    a = tube_half_side_m(0.04, cfg)
+    s = 0.5 * cfg.crossing_offset_m
+    shallow, steep = np.array([1.0, 0.25, -0.8]), np.array([1.1, 0.14, -1.78])
+    # the standing part (exit → axis) at z = -a lies at x = 0.30 (in front of waypoint 3) / 0.15 (behind it)
+    assert not standing_part_is_steep(shallow, 0.04) and standing_part_is_steep(steep, 0.04)
+    assert not standing_part_is_steep(np.array([1.0, 0.0, 0.5]), 0.04)  # exit above the bar
+    base = plan_tying_path_target(0.04)
+    assert np.allclose(plan_tying_path_target(0.04, cfg, shallow), base)
+    ride = plan_tying_path_target(0.04, cfg, steep)
+    assert np.allclose(ride[:5], base[:5])
+    assert np.isclose(ride[5, 1], -3 * s) and np.isclose(base[5, 1], +s)
+    # the pass 4 → 5 runs over the top across the first turn (y = -s/2)
+    assert ride[4, 1] > -s > ride[5, 1] and ride[4, 2] == ride[5, 2] == a
+    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(second_pass="riding")), ride)
+    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(second_pass="parallel"), steep), base)
+    with pytest.raises(ValueError):
+        TyingPlanConfig(second_pass="sideways")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from flyanchor.frames import make_transform
-from flyanchor.planner.tying import check_wire_budget, plan_tying_path_world
+from flyanchor.planner.tying import TyingPlanConfig, check_wire_budget, plan_tying_path_world, standing_part_is_steep
 from flyanchor.sim.tie_judge import judge_tie, wire_geometry, wrap_turns_about
 from flyanchor.sim.wire import Capsule, Plane, Wire, WireParams
 
@@ -25,12 +25,14 @@ BAR = Capsule(P_BAR + [0, -1.0, 0], P_BAR + [0, 1.0, 0], R_BAR)
 T_WORLD_TARGET = make_transform(np.eye(3), P_BAR)
 
 
-def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps: float = 0.8) -> Wire:
-    """Fly the drone from waypoint 0 along the first ``n_waypoints`` of the planned path."""
-    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR)[:n_waypoints]
+def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps: float = 0.8,
+        p_exit: np.ndarray = P_EXIT, second_pass: str = "auto") -> Wire:
+    """Fly the drone from waypoint 0 along the first ``n_waypoints`` of the path planned for ``p_exit``."""
+    cfg = TyingPlanConfig(second_pass=second_pass)
+    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR, cfg, p_world_exit=p_exit)[:n_waypoints]
     n = int(round(paid_out_m / seg_m)) + 1
     P = WireParams()
-    w = Wire(n, P, P_EXIT, path[0], paid_out_m=paid_out_m, obstacles=[BAR, Plane()])
+    w = Wire(n, P, p_exit, path[0], paid_out_m=paid_out_m, obstacles=[BAR, Plane()])
     m = P.anchor_mass_kg
     seglen = np.linalg.norm(np.diff(path, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seglen)])
@@ -46,7 +48,7 @@ def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps:
         nf = float(np.linalg.norm(f))
         if nf > 1.5:  # Tello-class thrust margin [N]
             f *= 1.5 / nf
-        w.step(DT, P_EXIT, None, f_world_anchor_ext=f + np.array([0, 0, m * G]))
+        w.step(DT, p_exit, None, f_world_anchor_ext=f + np.array([0, 0, m * G]))
         t += DT
     return w
 
@@ -136,3 +138,23 @@ def test_wrap_turns_of_synthetic_helices() -> None:
         assert n_contact == 200
         got_rev, _ = wrap_turns_about(pts[::-1], BAR)
         assert got_rev == pytest.approx(-turns, abs=0.01)
+
+
+P_EXIT_STEEP = np.array([0.55, 0.25, 0.3])  # 1.7 m below the bar, 0.55 m in front: a robot close under it
+
+
+def test_steep_standing_part_parallel_pass_only_coils() -> None:
+    """Exit far below the bar: the parallel climb 3 → 4 passes in front of the standing part and the
+    wire only coils round the bar (no crossing) — why the planner switches to the riding turn."""
+    assert standing_part_is_steep(P_EXIT_STEEP - P_BAR, 2 * R_BAR) and not standing_part_is_steep(P_EXIT - P_BAR, 2 * R_BAR)
+    w = fly(2.6, p_exit=P_EXIT_STEEP, second_pass="parallel", speed_mps=0.3)
+    g = wire_geometry(w.nodes_world, BAR)
+    assert g.wrap_turns >= 1.0 and not g.crossing
+
+
+def test_steep_standing_part_riding_turn_crosses_and_ties() -> None:
+    w = fly(2.6, p_exit=P_EXIT_STEEP, speed_mps=0.3)  # auto → riding turn; ≈ the mission's tying speed (at 0.8 m/s it does not cross)
+    g = wire_geometry(w.nodes_world, BAR)
+    assert g.wrap_turns >= 1.0 and g.crossing
+    r = judge_tie(w, BAR, hold_tension_n=20.0, hold_time_s=0.5, max_wind_time_s=6.0)
+    assert r.tied, r.reason

@@ -138,7 +138,7 @@ def mission_geofence_guard(runner: Any, geofence: Geofence) -> Callable[[], None
                                            f"{np.round(p, 3).tolist()} m [world] is outside the geofence "
                                            f"{list(geofence.min_xyz)}..{list(geofence.max_xyz)} m")
                 checked.add(a.index)
-            if a.ekf.initialized and a.state not in ("parked", "landed", "locked"):
+            if a.ekf.initialized and a.state not in ("parked", "landed", "locked", "hanging"):
                 p = a.ekf.p_world
                 if not geofence.contains(p):
                     raise SafetyAbort("geofence", a.index, f"anchor {a.index} fused estimate {np.round(p, 3).tolist()} m "

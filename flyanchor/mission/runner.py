@@ -27,6 +27,7 @@ from flyanchor.planner.sequencer import WaypointSequencer
 from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
 from flyanchor.recognition.anchor_observation import AnchorObservation
 from flyanchor.recognition.detection import Detector
+from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchors, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
@@ -44,6 +45,7 @@ class MissionConfig(BaseModel):
         description="points the head looks at while scanning [m; CubiX frame]")
     scan_frames_per_aim: int = Field(10, ge=1, description="frames used per scan direction")
     max_target_tilt_deg: float = Field(25.0, ge=0.0, le=90.0, description="targets steeper than this are not tied to [deg]")
+    anchor_mask_margin_m: float = Field(0.05, ge=0.0, le=1.0, description="depth pixels in an anchor's box within this of a known target's surface are ignored (a drone behind a bar shares its box) [m]")
     hover_height_m: float = Field(0.8, gt=0.0, description="climb above the helipad before recognition [m]")
     reobserve_fixes: int = Field(8, ge=1, description="camera fixes accepted while hovering at rest before tying")
     exit_height_above_ground_m: float = Field(0.37, ge=0.0, le=5.0, description="height of the wire exits above the ground CubiX stands on [m] (its top exits); the slack wire is budgeted as lying on that ground")
@@ -52,6 +54,8 @@ class MissionConfig(BaseModel):
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
+    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone's motors go off and it hangs on its wire, dragged onto the bar by the winding winch [N] (≤ lock_tension_n)")
+    lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off at lock tension, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
     drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
@@ -79,6 +83,8 @@ class Anchor:
     path_world: NDArray[np.float64] | None = None
     t_tying_start: float | None = None
     t_tying_done: float | None = None
+    p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
+    t_hang: float = 0.0  # when its motors went off at lock tension [s]
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
 
@@ -114,13 +120,18 @@ class MissionRunner:
     def _tick(self, active: list[Anchor]) -> None:
         """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
         self.rig.wait(self.dt)
-        flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked")]
+        flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
         frame = self.rig.camera.read()
         cands = np.zeros((0, 3))
         if frame is not None and flying:
             dets = [d for d in self.detector.detect(frame.rgb) if d.label == "anchor"]
             if dets:
-                obs = recognise_anchors(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
+                depth = frame.depth_m
+                known = self._known_capsules()
+                if known:  # a drone behind a bar shares its box with it: drop the bar's pixels
+                    depth = mask_known_targets(depth, frame.intrinsics, frame.T_world_camera, [d.box_xyxy for d in dets],
+                                               known, self.config.anchor_mask_margin_m)
+                obs = recognise_anchors(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for o in obs if isinstance(o, AnchorObservation)]).reshape(-1, 3)
         assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
         for a, j in zip(flying, assigned):
@@ -131,6 +142,11 @@ class MissionRunner:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
         for a in flying:
             self._control(a, a in active)
+
+    def _known_capsules(self) -> list[KnownCapsule]:
+        """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes)."""
+        return [KnownCapsule.from_frame(t.T_world_target, t.diameter_m, t.visible_length_m) for t in self.targets.targets
+                if t.diameter_m and t.visible_length_m]
 
     def _control(self, a: Anchor, active: bool) -> None:
         link = self.rig.drones[a.index]
@@ -144,6 +160,8 @@ class MissionRunner:
             p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
             if a.sequencer.done and a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
+        elif a.state == "tension" and a.p_hold_world is not None:
+            p_ref = a.p_hold_world  # hold where the tying flight ended; the winding wire drags it to the bar
         else:
             p_ref = a.ekf.p_world  # hold: damp the velocity only
         cmd = a.pid.step(a.ekf.p_world, a.ekf.v_world, p_ref, a.ekf.yaw_world, self.dt)
@@ -208,7 +226,8 @@ class MissionRunner:
             a, t = self.anchors[int(i)], usable[int(j)]
             p_exit = self._p_world_exit(a.index)
             mirror = choose_mirror(path_world_to_target(t.T_world_target, p_exit[None, :])[0])
-            path = plan_tying_path_world(t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}))
+            path = plan_tying_path_world(t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}),
+                                         p_world_exit=p_exit)
             ground_z = p_exit[2] - self.config.exit_height_above_ground_m
             budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world,
                                        bar_diameter_m=t.diameter_m, ground_z_m=ground_z)
@@ -272,22 +291,38 @@ class MissionRunner:
 
         self._until("tying", lambda: all(finished(a) for a in side), side)
         for a in side:
-            # tensioning: the drone only damps its velocity (no position hold), so the winding wire drags
-            # it back onto the bar, where its hook catches on the crossing
+            # tensioning: the drone holds the place where its tying flight ended (its own drift would
+            # otherwise carry it off while the slack is wound in); the winch is stronger than its
+            # thrust, so the wire drags it back onto the bar, where its hook catches on the crossing
             a.state = "tension"
+            a.p_hold_world = a.ekf.p_world.copy()
             if a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))
         for a in side:
             w = self.rig.winches[a.index]
             w.command_length(max(0.05, w.read().paid_out_m - 3.0), self.config.wind_speed_mps)
-        def tensioned() -> bool:
-            return all(self.rig.winches[a.index].read().tension_n >= self.config.lock_tension_n for a in side)
-        self._until("tension", tensioned, side)
-        for a in side:
-            self.rig.winches[a.index].hold()
-            self.rig.drones[a.index].emergency()  # motors off: the anchor hangs on its lock
-            a.state = "locked"
+        pending = set(a.index for a in side)
+
+        def locked() -> bool:
+            # a taut wire (hang_tension_n): motors off, the anchor hangs on its wire and the winch
+            # keeps winding until the lock tension holds with the hook pulled into the crossing
+            for a in side:
+                w = self.rig.winches[a.index]
+                T = w.read().tension_n
+                if a.index in pending and T >= self.config.hang_tension_n:
+                    pending.discard(a.index)
+                    self.rig.drones[a.index].emergency()
+                    a.state = "hanging"
+                    a.t_hang = self.rig.time_s
+                elif (a.index not in pending and T >= self.config.lock_tension_n
+                      and self.rig.time_s - a.t_hang >= self.config.lock_settle_s):
+                    if a.state != "locked":
+                        w.hold()
+                        a.state = "locked"
+            return all(a.state == "locked" for a in side)
+
+        self._until("tension", locked, side)
 
     def drive(self) -> None:
         """Wind every wire by ``drive_wind_m`` within the winch limits (climb / lift)."""

@@ -27,8 +27,8 @@ the page)::
 
 Front view, seen from the robot (+x looking along -x, y to the right, z up)::
 
-          z ^    0,1 . . . . . . . . . . 4,5     0, 1, 2, 3 at y = -s/2
-            |     :                   .          4, 5       at y = +s/2
+          z ^    0,1 . . . . . . . . . . 4       0, 1, 2, 3 at y = -s/2
+            |     :                   .          4 at y = +s/2, 5 at -3s/2
        =====|=====+==============.============  bar (axis along y)
             |     :\        .
             |     : X  .                  X: segment 3 -> 4 passes in front of
@@ -37,11 +37,17 @@ Front view, seen from the robot (+x looking along -x, y to the right, z up)::
             |          * exit             first wire: exit -> bar at y = -s/2
             +-----------------------------------> y
 
-Waypoints 0..3 lie at ``y = -s/2`` and 4..5 at ``y = +s/2`` with ``s = crossing_offset_m``. The
+Waypoints 0..3 lie at ``y = -s/2`` and 4 at ``y = +s/2`` with ``s = crossing_offset_m``; with the
+riding turn (``second_pass``) waypoint 5 lies at ``y = -3s/2``, so the pass 4 → 5 over the top runs
+diagonally back across the first turn and rides over it (else 5 is at ``y = +s/2``). The
 segment 3 → 4 climbs the near face diagonally along ``y`` and therefore passes *in front of* the
 first wire segment (exit → bar), so the wire crosses itself. When the winch then tensions the wire,
 the last loop (over the top towards 5) pulls the drone back onto the bar and the anchor hook on top
-of the drone catches on that crossing. Reflecting the whole path ``y → -y`` (``mirror=True``) gives
+of the drone catches on that crossing. Where the standing part is steep (the exit far below the
+bar: a robot close under a cliff's railing), the climb 3 → 4 passes in front of it without crossing
+(the wire only coils round the bar); the riding turn still crosses — the last pass over the top lies
+on the first turn (``scripts/tie_bench.py cliff``: crossing formed and tied at 20 N with it, no
+crossing without it). Reflecting the whole path ``y → -y`` (``mirror=True``) gives
 an equally valid knot; :func:`choose_mirror` picks the side that makes the crossing happen for a
 given wire exit (the wire must come from the side the second pass moves toward).
 
@@ -54,6 +60,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -76,6 +83,7 @@ class TyingPlanConfig(BaseModel):
     crossing_offset_m: float = Field(0.30, gt=0.0, le=3.0, description="Shift along the bar (y) between the first and second pass, which makes the wire cross itself [m].")
     approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
+    second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
 def tube_half_side_m(diameter_m: float, config: TyingPlanConfig) -> float:
@@ -84,12 +92,31 @@ def tube_half_side_m(diameter_m: float, config: TyingPlanConfig) -> float:
     return 0.5 * d + config.clearance_m + config.drone_radius_m
 
 
-def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
-    """Waypoints (6, 3) [m; target frame] for tying the wire around a bar of diameter ``diameter_m`` [m]."""
+def standing_part_is_steep(p_target_exit: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None) -> bool:
+    """Whether the standing part (the straight wire exit → bar axis) passes *behind* waypoint 3 (+a, -a)
+    [target frame], i.e. between it and the bar: then the parallel climb 3 → 4 does not cross it.
+    ``p_target_exit`` (3,) [m; target frame]."""
+    cfg = config if config is not None else TyingPlanConfig()
+    e = check_vector("p_target_exit", p_target_exit, 3)
+    a = tube_half_side_m(diameter_m, cfg)
+    if e[2] >= -a or e[0] <= 0.0:
+        return False
+    return bool(e[0] * a / -e[2] < a)  # x of the standing part at z = -a
+
+
+def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = None,
+                           p_target_exit: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Waypoints (6, 3) [m; target frame] for tying the wire around a bar of diameter ``diameter_m`` [m].
+
+    ``p_target_exit`` (3,) [m; target frame]: the wire exit, when known; ``second_pass='auto'`` uses
+    the riding turn when :func:`standing_part_is_steep`, else the parallel pass.
+    """
     cfg = config if config is not None else TyingPlanConfig()
     a = tube_half_side_m(diameter_m, cfg)
     s = 0.5 * cfg.crossing_offset_m
     h = cfg.approach_height_m
+    riding = cfg.second_pass == "riding" or (
+        cfg.second_pass == "auto" and p_target_exit is not None and standing_part_is_steep(p_target_exit, diameter_m, cfg))
     path = np.array(
         [
             [+a, -s, +a + h],  # 0: near side (+x), above, first-pass y
@@ -97,7 +124,7 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
             [-a, -s, -a],  # 2: far side (-x), below
             [+a, -s, -a],  # 3: under the bar back to the near side: one turn
             [+a, +s, +a],  # 4: up the near side, shifted along y: crosses the first wire segment
-            [-a, +s, +a],  # 5: over the top again, hover behind/above; tension pulls the hook onto the crossing
+            [-a, -3 * s if riding else +s, +a],  # 5: over the top again (across the first turn), hover behind
         ]
     )
     return mirror_path_target(path) if cfg.mirror else path
@@ -111,11 +138,16 @@ def mirror_path_target(path_target: ArrayLike) -> NDArray[np.float64]:
 
 
 def plan_tying_path_world(
-    T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None
+    T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None,
+    p_world_exit: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
-    """Waypoints (6, 3) [m; world] of :func:`plan_tying_path_target` mapped by ``T_world_target`` (4, 4)."""
+    """Waypoints (6, 3) [m; world] of :func:`plan_tying_path_target` mapped by ``T_world_target`` (4, 4);
+    ``p_world_exit`` (3,) [m; world]: the wire exit, when known (chooses the second pass)."""
     T = check_transform("T_world_target", T_world_target)
-    return transform_points(T, plan_tying_path_target(diameter_m, config))
+    e = None
+    if p_world_exit is not None:
+        e = transform_points(invert_transform(T), check_vector("p_world_exit", p_world_exit, 3)[None, :])[0]
+    return transform_points(T, plan_tying_path_target(diameter_m, config, e))
 
 
 def path_world_to_target(T_world_target: ArrayLike, path_world: ArrayLike) -> NDArray[np.float64]:
