@@ -56,6 +56,8 @@ class MissionConfig(BaseModel):
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
     hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone's motors go off and it hangs on its wire, dragged onto the bar by the winding winch [N] (≤ lock_tension_n)")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off at lock tension, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
+    slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
+    slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
     drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
@@ -327,12 +329,26 @@ class MissionRunner:
     def drive(self) -> None:
         """Wind every wire by ``drive_wind_m`` within the winch limits (climb / lift)."""
         self._enter("drive")
-        for i, w in enumerate(self.rig.winches):
-            if self.anchors[i].state == "locked":
-                w.command_length(max(0.05, w.read().paid_out_m - self.config.drive_wind_m), 0.242)
-        self.rig.wait(self.config.drive_wind_m / 0.242 + 1.0)
-        for w in self.rig.winches:
-            w.hold()
+        locked = [a for a in self.anchors if a.state == "locked"]
+        for a in locked:
+            w = self.rig.winches[a.index]
+            w.command_length(max(0.05, w.read().paid_out_m - self.config.drive_wind_m), 0.242)
+        t0 = self.rig.time_s
+        slack_since: dict[int, float] = {}
+        try:
+            while self.rig.time_s - t0 < self.config.drive_wind_m / 0.242 + 1.0:
+                self.rig.wait(self.dt)
+                for a in locked:
+                    # a wire that goes slack while winding has lost its anchor: the tie slipped off
+                    T = self.rig.winches[a.index].read().tension_n
+                    if T >= self.config.slip_tension_n:
+                        slack_since.pop(a.index, None)
+                    elif self.rig.time_s - slack_since.setdefault(a.index, self.rig.time_s) >= self.config.slip_time_s:
+                        raise PhaseFailure("drive", a.index, f"wire {a.index} went slack while winding ({T:.1f} N for "
+                                           f"{self.config.slip_time_s:g} s): the tie slipped off its target")
+        finally:
+            for w in self.rig.winches:
+                w.hold()
 
     def run(self) -> dict[str, Any]:
         """Run all phases; always leaves the robot safe. Returns the stack-side log (no truth)."""
