@@ -288,3 +288,125 @@ def test_slack_wire_falls_off_the_underside_of_a_bar() -> None:
     on_underside = (np.hypot(rel[:, 0], rel[:, 2]) < 0.03) & (rel[:, 2] < -0.01)
     assert int(on_underside.sum()) == 0
     assert float(w.nodes_world[:, 2].min()) < 0.9  # the slack hangs below the bar
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_compiled_box_and_plane_collisions_equal_the_numpy_reference(friction: bool) -> None:
+    """Node projection out of an inflated oriented box / plane and the displacement friction:
+    kernels = numpy references (nodes inside, in the radius shell and outside; some not dynamic)."""
+    rng = np.random.default_rng(11)
+    n = 200
+    w = Wire(n, WireParams(anchor_radius_m=0.03), [0, 0, 0], [1, 0, 0])
+    for trial in range(6):
+        bx = Box(rng.normal(0.0, 0.3, 3), _random_rotation(rng), rng.uniform(0.05, 0.4, 3))
+        loc = rng.uniform(-1.3, 1.3, (n, 3)) * (bx.half_size_m + 0.02)
+        p0 = bx.center_world + loc @ bx.R_world_box.T
+        x_start = p0 + rng.normal(0.0, 0.01, (n, 3))
+        dyn = rng.random(n) < 0.85
+        p_ref, p_jit = p0.copy(), p0.copy()
+        w._collide_box_reference(p_ref, x_start, bx, dyn, friction)
+        w._collide_box(p_jit, x_start, bx, dyn, friction)
+        assert not np.allclose(p_ref, p0)  # something was pushed out
+        np.testing.assert_allclose(p_jit, p_ref, rtol=0, atol=1e-12)
+        pl = Plane(rng.normal(size=3), float(rng.normal(0.0, 0.1)))
+        p0 = rng.normal(0.0, 0.2, (n, 3))
+        p0 += (pl.offset_m - p0 @ pl.normal_world + rng.uniform(-0.05, 0.05, n))[:, None] * pl.normal_world
+        p_ref, p_jit = p0.copy(), p0.copy()
+        w._collide_plane_reference(p_ref, x_start, pl, dyn, friction)
+        w._collide_plane(p_jit, x_start, pl, dyn, friction)
+        assert not np.allclose(p_ref, p0)
+        np.testing.assert_allclose(p_jit, p_ref, rtol=0, atol=1e-12)
+
+
+def _obstacle_reaches(w: Wire, o, pts: np.ndarray) -> bool:
+    """Whether primitive ``o`` affects (contact, capture gap or self-contact margin) any of ``pts``."""
+    P = w.params
+    if isinstance(o, Plane):
+        return True
+    if isinstance(o, Capsule):
+        ab = o.p1_world - o.p0_world
+        t = np.clip((pts - o.p0_world) @ ab / (ab @ ab), 0.0, 1.0)
+        d = np.linalg.norm(pts - (o.p0_world + t[:, None] * ab), axis=1)
+        return bool((d < o.radius_m + max(P.self_contact_margin_m, P.anchor_radius_m + P.capsule_contact_gap_m)).any())
+    loc = np.abs((pts - o.center_world) @ o.R_world_box)
+    return bool(np.all(loc <= o.half_size_m + P.anchor_radius_m, axis=1).any())
+
+
+def test_broadphase_drops_only_obstacles_no_node_reaches() -> None:
+    """The chunked, cached broadphase keeps a subset of the one-box reference, in the same order,
+    and never drops an obstacle that a node (anywhere within the step's motion) could touch; the
+    cache follows a reassigned or edited obstacle list."""
+    rng = np.random.default_rng(7)
+    obstacles: list = [Plane()]
+    for _ in range(40):
+        c = rng.uniform(-2.0, 2.0, 3)
+        if rng.random() < 0.6:
+            d = rng.normal(size=3)
+            obstacles.append(Capsule(c - 0.3 * d, c + 0.3 * d, float(rng.uniform(0.01, 0.1))))
+        else:
+            obstacles.append(Box(c, _random_rotation(rng), rng.uniform(0.02, 0.3, 3)))
+    dropped = 0
+    for trial in range(30):
+        n = int(rng.integers(2, 60))
+        nodes = np.cumsum(rng.normal(0.0, 0.08, (n, 3)), axis=0) + rng.uniform(-1.5, 1.5, 3)
+        w = Wire(n, WireParams(), nodes[0], nodes[-1], paid_out_m=float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum()),
+                 nodes_world=nodes, obstacles=obstacles)
+        w._v = rng.normal(0.0, 0.5, (n, 3))
+        for _ in range(2):  # second call: cached bounds
+            pe1 = nodes[0] + rng.normal(0.0, 0.01, 3)
+            pa1 = nodes[-1] + rng.normal(0.0, 0.01, 3)
+            got = w._broadphase(pe1, pa1, 0.002)
+            ref = w._broadphase_reference(pe1, pa1, 0.002)
+            assert all(any(g is r for r in ref) for g in got)
+            pos = [next(k for k, o in enumerate(obstacles) if o is g) for g in got]
+            assert pos == sorted(pos)
+            moved = np.concatenate([nodes, [pe1, pa1]]) + rng.uniform(-0.1, 0.1, (n + 2, 3))  # within the step's reach
+            for o in ref:
+                if _obstacle_reaches(w, o, moved) or _obstacle_reaches(w, o, nodes):
+                    assert any(g is o for g in got)
+            dropped += len(ref) - len(got)
+        # the list may be reassigned (a moved box, as the world does with CubiX) or edited in place
+        box = Box(nodes[n // 2], np.eye(3), [0.05, 0.05, 0.05])
+        w.obstacles = [*obstacles, box]
+        assert any(g is box for g in w._broadphase(nodes[0], nodes[-1], 0.002))
+        w.obstacles.pop()
+        assert not any(g is box for g in w._broadphase(nodes[0], nodes[-1], 0.002))
+    assert dropped > 0  # tighter than the one-box reference
+
+
+def test_compiled_box_plane_and_broadphase_step_like_the_references() -> None:
+    """A wire settling onto a box and a bar, with obstacles far away and others inside its bounding
+    box but out of its reach: the compiled collisions and the chunked broadphase give the same nodes
+    as the numpy references (over 100 steps; in the long run float rounding may flip a stick/slip
+    decision, and the two runs part chaotically)."""
+    rng = np.random.default_rng(2)
+    far = [Capsule(c, c + [0.0, 0.5, 0.0], 0.02) for c in rng.uniform(-3.0, 3.0, (6, 3)) + [0.0, 0.0, 4.0]]
+    # inside the wire's bounding box (it sags from z = 1 to 0.25 between x = 0 and 2), out of its reach
+    decoys = [Capsule([0.9, 0.0, 1.1], [1.1, 0.0, 1.1], 0.01), Box([1.0, 0.05, 0.9], np.eye(3), [0.03, 0.03, 0.03])]
+    box = Box([1.0, 0, 0.12], np.eye(3), [0.1, 0.5, 0.12])  # the wire hangs 1 cm above these
+    tilted = Box([1.48, 0.0, 0.28], _random_rotation(rng), [0.05, 0.1, 0.05])
+    bar = Capsule([0.52, -1.0, 0.39], [0.52, 1.0, 0.39], 0.02)
+    obstacles = [*far[:3], decoys[0], box, bar, Plane(), tilted, decoys[1], *far[3:]]
+    wires = [Wire(81, WireParams(), [0, 0, 1.0], [2.0, 0, 1.0], paid_out_m=2.6, obstacles=obstacles) for _ in range(2)]
+    ref = wires[1]
+    ref._collide_box = ref._collide_box_reference
+    ref._collide_plane = ref._collide_plane_reference
+    ref._broadphase = ref._broadphase_reference
+    on_box = 0
+    for k in range(100):
+        drop = 0.003 * min(k, 50)  # both ends come down 15 cm: the wire lands on the box and the bar
+        for w in wires:
+            w.step(DT, [0, 0, 1.0 - drop], [2.0, 0.001 * k, 1.0 - drop])
+        np.testing.assert_allclose(wires[0].nodes_world, ref.nodes_world, rtol=0, atol=1e-9)
+        near = wires[0]._near_obstacles
+        assert not any(d is o for d in decoys for o in near) and all(any(d is o for o in ref._near_obstacles) for d in decoys)
+        assert any(box is o for o in near) and any(bar is o for o in near)
+        loc = np.abs(wires[0].nodes_world - box.center_world)
+        on_box += int(np.all(loc < box.half_size_m + 0.002, axis=1).sum())
+    assert on_box > 0

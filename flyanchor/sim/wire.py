@@ -109,7 +109,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.lapack import dgtsv
 from scipy.spatial import cKDTree
 
-from flyanchor.sim.wire_kernels import contact_forces, solve_chain
+from flyanchor.sim.wire_kernels import collide_box, collide_plane, contact_forces, solve_chain
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
@@ -315,6 +315,8 @@ class Wire:
         self.time_s = 0.0
         self._rest_time = 0.0  # how long the wire has been at rest with still ends [s]
         self._near_obstacles: list[Primitive] = list(self.obstacles)
+        self._obs_items: tuple[Primitive, ...] = ()  # broadphase cache (see _obstacle_bounds)
+        self._obs_c, self._obs_r, self._obs_plane = np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=bool)
         self._last_h = 1.0
         self._update_masses()
 
@@ -496,9 +498,81 @@ class Wire:
         self._rest_time = self._rest_time + dt if float(np.abs(self._v).max()) < P.sleep_speed_mps else 0.0
         return False
 
+    #: nodes per bounding box of the broadphase (the wire is tested as a chain of such boxes)
+    _BROADPHASE_CHUNK = 8
+
+    def _obstacle_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Bounding spheres of :attr:`obstacles`: centres (K, 3) [m; world], radii (K,) [m] and a
+        plane mask (K,). Cached per obstacle object: callers may reassign or edit the list (the world
+        hands every wire a new list with CubiX's moved box each step), and only the primitives not
+        seen in the previous call are measured again (primitives are frozen)."""
+        obs = self.obstacles
+        items = self._obs_items
+        if len(obs) == len(items) and all(a is b for a, b in zip(obs, items)):
+            return self._obs_c, self._obs_r, self._obs_plane
+        # the previous items are still referenced here, so their ids cannot have been reused
+        seen = {id(o): k for k, o in enumerate(items)}
+        K = len(obs)
+        c = np.zeros((K, 3))
+        r = np.zeros(K)
+        plane = np.zeros(K, dtype=bool)
+        for k, o in enumerate(obs):
+            j = seen.get(id(o))
+            if j is not None:
+                c[k], r[k], plane[k] = self._obs_c[j], self._obs_r[j], self._obs_plane[j]
+            elif isinstance(o, Plane):
+                plane[k] = True
+            elif isinstance(o, Capsule):
+                c[k] = 0.5 * (o.p0_world + o.p1_world)
+                r[k] = 0.5 * float(np.linalg.norm(o.p1_world - o.p0_world)) + o.radius_m
+            else:
+                c[k], r[k] = o.center_world, float(np.linalg.norm(o.half_size_m))
+        self._obs_items = tuple(obs)
+        self._obs_c, self._obs_r, self._obs_plane = c, r, plane
+        return c, r, plane
+
     def _broadphase(self, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dt: float) -> list[Primitive]:
-        """The obstacles that can touch the wire during this step: those whose bounding sphere meets
-        the wire's bounding box grown by how far its nodes and ends can move in ``dt`` [s]."""
+        """The obstacles that can touch the wire during this step, in the order of :attr:`obstacles`:
+        planes always; the others when their bounding sphere meets the wire's bounding box grown by
+        how far its nodes and ends can move in ``dt`` [s] (as :meth:`_broadphase_reference`) *and*
+        one of the boxes around every ``_BROADPHASE_CHUNK`` consecutive nodes (the first with the
+        exit's, the last with the anchor's new position), grown further by the reach of every
+        obstacle effect (the self-contact margin around capsules, the capture gap, a node's radius),
+        so that only obstacles that no node can reach or mark this step are dropped."""
+        c, r, plane = self._obstacle_bounds()
+        obs = self.obstacles
+        x = self._x
+        lo = np.minimum(x.min(axis=0), np.minimum(pe1, pa1))
+        hi = np.maximum(x.max(axis=0), np.maximum(pe1, pa1))
+        r_max = float(self._radius.max())
+        grow = float(np.abs(self._v).max()) * dt + 0.1 + r_max + float(self._rest.max())
+        keep = plane | (np.all(c + r[:, None] >= lo - grow, axis=1) & np.all(c - r[:, None] <= hi + grow, axis=1))
+        cand = np.nonzero(keep & ~plane)[0]
+        if len(cand):
+            m = self._BROADPHASE_CHUNK
+            N = len(x)
+            nc = -(-N // m)
+            xs = x if nc * m == N else np.concatenate([x, np.repeat(x[-1:], nc * m - N, axis=0)])
+            xs = xs.reshape(nc, m, 3)
+            clo = xs.min(axis=1)
+            chi = xs.max(axis=1)
+            clo[0] = np.minimum(clo[0], pe1)
+            chi[0] = np.maximum(chi[0], pe1)
+            clo[-1] = np.minimum(clo[-1], pa1)
+            chi[-1] = np.maximum(chi[-1], pa1)
+            P = self.params
+            reach = grow + P.self_contact_margin_m + P.capsule_contact_gap_m + 0.25 * self.l_seg + r_max
+            cc = c[cand]
+            gap = np.maximum(clo[:, None, :] - cc[None, :, :], 0.0) + np.maximum(cc[None, :, :] - chi[:, None, :], 0.0)
+            d2 = np.einsum("ijk,ijk->ij", gap, gap)  # squared distance centre → chunk box (n_chunks, K)
+            lim = r[cand] + reach
+            keep[cand[~(d2 < lim * lim).any(axis=0)]] = False
+        return [obs[k] for k in np.nonzero(keep)[0].tolist()]
+
+    def _broadphase_reference(self, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dt: float) -> list[Primitive]:
+        """Numpy reference of :meth:`_broadphase` (one bounding box for the whole wire): the obstacles
+        whose bounding sphere meets the wire's bounding box grown by how far its nodes and ends can
+        move in ``dt`` [s]."""
         lo = np.minimum(self._x.min(axis=0), np.minimum(pe1, pa1))
         hi = np.maximum(self._x.max(axis=0), np.maximum(pe1, pa1))
         grow = float(np.abs(self._v).max()) * dt + 0.1 + float(self._radius.max()) + float(self._rest.max())
@@ -997,6 +1071,20 @@ class Wire:
         return nrm
 
     def _collide_box(self, p, x_start, bx: Box, dyn, friction: bool) -> None:
+        """Compiled :meth:`_collide_box_reference` (:func:`wire_kernels.collide_box`), in place."""
+        P = self.params
+        collide_box(p, x_start, bx.center_world, bx.R_world_box, bx.half_size_m, self._radius, dyn, friction,
+                    P.friction_static, P.friction_dynamic)
+
+    def _collide_plane(self, p, x_start, pl: Plane, dyn, friction: bool) -> None:
+        """Compiled :meth:`_collide_plane_reference` (:func:`wire_kernels.collide_plane`), in place."""
+        P = self.params
+        collide_plane(p, x_start, pl.normal_world, pl.offset_m, self._radius, dyn, friction,
+                      P.friction_static, P.friction_dynamic)
+
+    def _collide_box_reference(self, p, x_start, bx: Box, dyn, friction: bool) -> None:
+        """Numpy reference of :meth:`_collide_box`: project the dynamic nodes out of the box inflated
+        by their radius, then (``friction``) the displacement friction."""
         Rw = bx.R_world_box
         hs = bx.half_size_m
         loc = (p - bx.center_world) @ Rw
@@ -1033,7 +1121,8 @@ class Wire:
         if friction:
             self._apply_friction(p, x_start, idx, nrm, pen[m])
 
-    def _collide_plane(self, p, x_start, pl: Plane, dyn, friction: bool) -> None:
+    def _collide_plane_reference(self, p, x_start, pl: Plane, dyn, friction: bool) -> None:
+        """Numpy reference of :meth:`_collide_plane`."""
         n = pl.normal_world
         pen = self._radius - (p @ n - pl.offset_m)
         idx = np.nonzero((pen > 0) & dyn)[0]

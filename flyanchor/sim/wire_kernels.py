@@ -1,8 +1,10 @@
-"""Compiled inner loop of the wire (numba): the chain solve of :class:`flyanchor.sim.wire.Wire`.
+"""Compiled inner loops of the wire (numba): the chain solve, the bar contact forces and the box /
+plane collisions of :class:`flyanchor.sim.wire.Wire`.
 
-The numpy version of the same step (:meth:`flyanchor.sim.wire.Wire._solve_chain_reference`) is
-the readable reference; ``tests/test_sim_wire.py`` checks that both give the same nodes and
-multipliers. The kernel is compiled on first use and cached next to this file (``cache=True``).
+The numpy versions of the same steps (``Wire._solve_chain_reference``, ``_contact_forces_reference``,
+``_collide_box_reference``, ``_collide_plane_reference``) are the readable references;
+``tests/test_sim_wire.py`` checks that both give the same results. The kernels are compiled on
+first use and cached next to this file (``cache=True``).
 
 Shapes: N nodes, N-1 segments. Units SI; positions [m; world].
 """
@@ -247,4 +249,112 @@ def contact_forces(p: NDArray[np.float64], mu: NDArray[np.float64], h: float, id
     return Nn, Ft, k
 
 
-__all__ = ["contact_forces", "solve_chain"]
+@njit(cache=True)
+def _displacement_friction(p: NDArray[np.float64], x_start: NDArray[np.float64], i: int, nx: float, ny: float,
+                           nz: float, depth: float, friction_static: float, friction_dynamic: float) -> None:
+    """Coulomb friction on node ``i``'s tangential displacement since ``x_start`` (contact normal
+    n, penetration ``depth`` [m]), in place — :meth:`flyanchor.sim.wire.Wire._apply_friction` for one node."""
+    dx = p[i, 0] - x_start[i, 0]
+    dy = p[i, 1] - x_start[i, 1]
+    dz = p[i, 2] - x_start[i, 2]
+    dn = dx * nx + dy * ny + dz * nz
+    tx = dx - dn * nx
+    ty = dy - dn * ny
+    tz = dz - dn * nz
+    tl = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if tl < friction_static * depth:
+        scale = 1.0  # static: the tangential displacement is cancelled
+    else:
+        scale = min(friction_dynamic * depth / max(tl, 1e-15), 1.0)
+    p[i, 0] -= scale * tx
+    p[i, 1] -= scale * ty
+    p[i, 2] -= scale * tz
+
+
+@njit(cache=True)
+def collide_box(p: NDArray[np.float64], x_start: NDArray[np.float64], center: NDArray[np.float64],
+                R_world_box: NDArray[np.float64], half_size: NDArray[np.float64], radius: NDArray[np.float64],
+                dyn: NDArray[np.bool_], friction: bool, friction_static: float, friction_dynamic: float) -> None:
+    """Project the dynamic nodes (``dyn`` (N,)) of ``p`` (N, 3) [m] out of an oriented box inflated by
+    each node's ``radius`` (N,) [m], in place, then (``friction``) apply the displacement friction
+    relative to ``x_start`` (N, 3) — :meth:`flyanchor.sim.wire.Wire._collide_box_reference`.
+
+    Box: ``center`` (3,) [m; world], ``R_world_box`` (3, 3) (columns = box axes), ``half_size`` (3,) [m]."""
+    N = p.shape[0]
+    loc = np.empty(3)
+    nl = np.empty(3)
+    for i in range(N):
+        if not dyn[i]:
+            continue
+        r = radius[i]
+        dx = p[i, 0] - center[0]
+        dy = p[i, 1] - center[1]
+        dz = p[i, 2] - center[2]
+        far = False
+        for j in range(3):
+            loc[j] = dx * R_world_box[0, j] + dy * R_world_box[1, j] + dz * R_world_box[2, j]
+            if abs(loc[j]) > half_size[j] + r:
+                far = True
+        if far:
+            continue
+        d2 = 0.0
+        for j in range(3):
+            q = min(max(loc[j], -half_size[j]), half_size[j])
+            nl[j] = loc[j] - q
+            d2 += nl[j] * nl[j]
+        dist = math.sqrt(d2)
+        if dist < 1e-12:
+            # inside the box: out through the nearest face
+            ax = 0
+            gmin = half_size[0] - abs(loc[0])
+            for j in range(1, 3):
+                g = half_size[j] - abs(loc[j])
+                if g < gmin:
+                    gmin = g
+                    ax = j
+            sgn = 1.0 if loc[ax] >= 0.0 else -1.0
+            nl[0] = 0.0
+            nl[1] = 0.0
+            nl[2] = 0.0
+            nl[ax] = sgn
+            pen = gmin + r
+        else:
+            for j in range(3):
+                nl[j] /= dist
+            pen = r - dist
+        if not pen > 0.0:
+            continue
+        nx = R_world_box[0, 0] * nl[0] + R_world_box[0, 1] * nl[1] + R_world_box[0, 2] * nl[2]
+        ny = R_world_box[1, 0] * nl[0] + R_world_box[1, 1] * nl[1] + R_world_box[1, 2] * nl[2]
+        nz = R_world_box[2, 0] * nl[0] + R_world_box[2, 1] * nl[1] + R_world_box[2, 2] * nl[2]
+        p[i, 0] += pen * nx
+        p[i, 1] += pen * ny
+        p[i, 2] += pen * nz
+        if friction:
+            _displacement_friction(p, x_start, i, nx, ny, nz, pen, friction_static, friction_dynamic)
+
+
+@njit(cache=True)
+def collide_plane(p: NDArray[np.float64], x_start: NDArray[np.float64], normal: NDArray[np.float64], offset: float,
+                  radius: NDArray[np.float64], dyn: NDArray[np.bool_], friction: bool, friction_static: float,
+                  friction_dynamic: float) -> None:
+    """Project the dynamic nodes of ``p`` (N, 3) [m] onto the free side n·x ≥ offset + radius of a plane
+    (unit ``normal`` (3,)), in place, then (``friction``) the displacement friction relative to
+    ``x_start`` — :meth:`flyanchor.sim.wire.Wire._collide_plane_reference`."""
+    nx = normal[0]
+    ny = normal[1]
+    nz = normal[2]
+    for i in range(p.shape[0]):
+        if not dyn[i]:
+            continue
+        pen = radius[i] - (p[i, 0] * nx + p[i, 1] * ny + p[i, 2] * nz - offset)
+        if not pen > 0.0:
+            continue
+        p[i, 0] += pen * nx
+        p[i, 1] += pen * ny
+        p[i, 2] += pen * nz
+        if friction:
+            _displacement_friction(p, x_start, i, nx, ny, nz, pen, friction_static, friction_dynamic)
+
+
+__all__ = ["collide_box", "collide_plane", "contact_forces", "solve_chain"]
