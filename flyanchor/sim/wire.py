@@ -109,7 +109,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.lapack import dgtsv
 from scipy.spatial import cKDTree
 
-from flyanchor.sim.wire_kernels import collide_box, collide_plane, contact_forces, solve_chain
+from flyanchor.sim.wire_kernels import broadphase_keep, collide_box, collide_plane, contact_forces, solve_chain
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
@@ -508,8 +508,17 @@ class Wire:
         seen in the previous call are measured again (primitives are frozen)."""
         obs = self.obstacles
         items = self._obs_items
-        if len(obs) == len(items) and all(a is b for a, b in zip(obs, items)):
-            return self._obs_c, self._obs_r, self._obs_plane
+        if len(obs) == len(items):
+            changed = [k for k, (a, b) in enumerate(zip(obs, items)) if a is not b]
+            if not changed:
+                return self._obs_c, self._obs_r, self._obs_plane
+            if len(changed) <= 2:  # e.g. CubiX's box, new every step: measure only what changed
+                c, r, plane = self._obs_c.copy(), self._obs_r.copy(), self._obs_plane.copy()
+                for k in changed:
+                    c[k], r[k], plane[k] = self._bounding_sphere(obs[k])
+                self._obs_items = tuple(obs)
+                self._obs_c, self._obs_r, self._obs_plane = c, r, plane
+                return c, r, plane
         # the previous items are still referenced here, so their ids cannot have been reused
         seen = {id(o): k for k, o in enumerate(items)}
         K = len(obs)
@@ -520,16 +529,20 @@ class Wire:
             j = seen.get(id(o))
             if j is not None:
                 c[k], r[k], plane[k] = self._obs_c[j], self._obs_r[j], self._obs_plane[j]
-            elif isinstance(o, Plane):
-                plane[k] = True
-            elif isinstance(o, Capsule):
-                c[k] = 0.5 * (o.p0_world + o.p1_world)
-                r[k] = 0.5 * float(np.linalg.norm(o.p1_world - o.p0_world)) + o.radius_m
             else:
-                c[k], r[k] = o.center_world, float(np.linalg.norm(o.half_size_m))
+                c[k], r[k], plane[k] = self._bounding_sphere(o)
         self._obs_items = tuple(obs)
         self._obs_c, self._obs_r, self._obs_plane = c, r, plane
         return c, r, plane
+
+    @staticmethod
+    def _bounding_sphere(o: Primitive) -> tuple[NDArray[np.float64] | float, float, bool]:
+        """Centre (3,) [m; world], radius [m] and whether it is a plane (no sphere: always near)."""
+        if isinstance(o, Plane):
+            return 0.0, 0.0, True
+        if isinstance(o, Capsule):
+            return 0.5 * (o.p0_world + o.p1_world), 0.5 * float(np.linalg.norm(o.p1_world - o.p0_world)) + o.radius_m, False
+        return o.center_world, float(np.linalg.norm(o.half_size_m)), False
 
     def _broadphase(self, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dt: float) -> list[Primitive]:
         """The obstacles that can touch the wire during this step, in the order of :attr:`obstacles`:
@@ -538,35 +551,13 @@ class Wire:
         one of the boxes around every ``_BROADPHASE_CHUNK`` consecutive nodes (the first with the
         exit's, the last with the anchor's new position), grown further by the reach of every
         obstacle effect (the self-contact margin around capsules, the capture gap, a node's radius),
-        so that only obstacles that no node can reach or mark this step are dropped."""
+        so that only obstacles that no node can reach or mark this step are dropped (compiled:
+        :func:`wire_kernels.broadphase_keep`)."""
         c, r, plane = self._obstacle_bounds()
+        P = self.params
+        keep = broadphase_keep(self._x, self._v, pe1, pa1, self._radius, self._rest, dt, c, r, plane, self._BROADPHASE_CHUNK,
+                               P.self_contact_margin_m + P.capsule_contact_gap_m + 0.25 * self.l_seg)
         obs = self.obstacles
-        x = self._x
-        lo = np.minimum(x.min(axis=0), np.minimum(pe1, pa1))
-        hi = np.maximum(x.max(axis=0), np.maximum(pe1, pa1))
-        r_max = float(self._radius.max())
-        grow = float(np.abs(self._v).max()) * dt + 0.1 + r_max + float(self._rest.max())
-        keep = plane | (np.all(c + r[:, None] >= lo - grow, axis=1) & np.all(c - r[:, None] <= hi + grow, axis=1))
-        cand = np.nonzero(keep & ~plane)[0]
-        if len(cand):
-            m = self._BROADPHASE_CHUNK
-            N = len(x)
-            nc = -(-N // m)
-            xs = x if nc * m == N else np.concatenate([x, np.repeat(x[-1:], nc * m - N, axis=0)])
-            xs = xs.reshape(nc, m, 3)
-            clo = xs.min(axis=1)
-            chi = xs.max(axis=1)
-            clo[0] = np.minimum(clo[0], pe1)
-            chi[0] = np.maximum(chi[0], pe1)
-            clo[-1] = np.minimum(clo[-1], pa1)
-            chi[-1] = np.maximum(chi[-1], pa1)
-            P = self.params
-            reach = grow + P.self_contact_margin_m + P.capsule_contact_gap_m + 0.25 * self.l_seg + r_max
-            cc = c[cand]
-            gap = np.maximum(clo[:, None, :] - cc[None, :, :], 0.0) + np.maximum(cc[None, :, :] - chi[:, None, :], 0.0)
-            d2 = np.einsum("ijk,ijk->ij", gap, gap)  # squared distance centre → chunk box (n_chunks, K)
-            lim = r[cand] + reach
-            keep[cand[~(d2 < lim * lim).any(axis=0)]] = False
         return [obs[k] for k in np.nonzero(keep)[0].tolist()]
 
     def _broadphase_reference(self, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dt: float) -> list[Primitive]:

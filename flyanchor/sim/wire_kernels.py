@@ -1,5 +1,5 @@
-"""Compiled inner loops of the wire (numba): the chain solve, the bar contact forces and the box /
-plane collisions of :class:`flyanchor.sim.wire.Wire`.
+"""Compiled inner loops of the wire (numba): the chain solve, the bar contact forces, the box /
+plane collisions and the obstacle broadphase of :class:`flyanchor.sim.wire.Wire`.
 
 The numpy versions of the same steps (``Wire._solve_chain_reference``, ``_contact_forces_reference``,
 ``_collide_box_reference``, ``_collide_plane_reference``) are the readable references;
@@ -357,4 +357,82 @@ def collide_plane(p: NDArray[np.float64], x_start: NDArray[np.float64], normal: 
             _displacement_friction(p, x_start, i, nx, ny, nz, pen, friction_static, friction_dynamic)
 
 
-__all__ = ["collide_box", "collide_plane", "contact_forces", "solve_chain"]
+@njit(cache=True)
+def broadphase_keep(x: NDArray[np.float64], v: NDArray[np.float64], pe1: NDArray[np.float64], pa1: NDArray[np.float64],
+                    radius: NDArray[np.float64], rest: NDArray[np.float64], dt: float, centers: NDArray[np.float64],
+                    radii: NDArray[np.float64], is_plane: NDArray[np.bool_], chunk: int,
+                    extra_reach: float) -> NDArray[np.bool_]:
+    """Which obstacles (K bounding spheres: ``centers`` (K, 3) [m], ``radii`` (K,) [m]; planes always)
+    the wire (nodes ``x`` (N, 3), velocities ``v`` (N, 3), new exit ``pe1`` and anchor ``pa1`` (3,))
+    can reach within ``dt`` [s] — :meth:`flyanchor.sim.wire.Wire._broadphase`.
+
+    Kept: the sphere meets the wire's bounding box grown by grow = max|v|·dt + 0.1 + max radius +
+    max rest length (the same test as ``Wire._broadphase_reference``) *and* it lies within
+    grow + ``extra_reach`` + max radius of the box of one run of ``chunk`` consecutive nodes (the
+    first run with ``pe1``, the last with ``pa1``). Returns a (K,) mask."""
+    N = x.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = min(pe1[a], pa1[a])
+        hi[a] = max(pe1[a], pa1[a])
+    vmax = 0.0
+    for i in range(N):
+        for a in range(3):
+            lo[a] = min(lo[a], x[i, a])
+            hi[a] = max(hi[a], x[i, a])
+            vmax = max(vmax, abs(v[i, a]))
+    r_max = radius[0]
+    for i in range(1, N):
+        r_max = max(r_max, radius[i])
+    rest_max = rest[0]
+    for i in range(1, rest.shape[0]):
+        rest_max = max(rest_max, rest[i])
+    grow = vmax * dt + 0.1 + r_max + rest_max
+    for a in range(3):
+        lo[a] = lo[a] - grow
+        hi[a] = hi[a] + grow
+    nc = (N + chunk - 1) // chunk
+    clo = np.empty((nc, 3))
+    chi = np.empty((nc, 3))
+    for j in range(nc):
+        i0 = j * chunk
+        for a in range(3):
+            clo[j, a] = x[i0, a]
+            chi[j, a] = x[i0, a]
+        for i in range(i0 + 1, min(N, i0 + chunk)):
+            for a in range(3):
+                clo[j, a] = min(clo[j, a], x[i, a])
+                chi[j, a] = max(chi[j, a], x[i, a])
+    for a in range(3):
+        clo[0, a] = min(clo[0, a], pe1[a])
+        chi[0, a] = max(chi[0, a], pe1[a])
+        clo[nc - 1, a] = min(clo[nc - 1, a], pa1[a])
+        chi[nc - 1, a] = max(chi[nc - 1, a], pa1[a])
+    reach = grow + extra_reach + r_max
+    K = radii.shape[0]
+    keep = np.zeros(K, dtype=np.bool_)
+    for k in range(K):
+        if is_plane[k]:
+            keep[k] = True
+            continue
+        r = radii[k]
+        inside = True
+        for a in range(3):
+            if not (centers[k, a] + r >= lo[a] and centers[k, a] - r <= hi[a]):
+                inside = False
+        if not inside:
+            continue
+        lim = r + reach
+        for j in range(nc):
+            d2 = 0.0
+            for a in range(3):
+                g = max(clo[j, a] - centers[k, a], 0.0) + max(centers[k, a] - chi[j, a], 0.0)
+                d2 += g * g
+            if d2 < lim * lim:
+                keep[k] = True
+                break
+    return keep
+
+
+__all__ = ["broadphase_keep", "collide_box", "collide_plane", "contact_forces", "solve_chain"]
