@@ -48,6 +48,7 @@ planner:
   crossing_offset_m: 0.3  # Shift along the bar (y) between the first and second pass, which makes the wire cross itself [m].
   approach_height_m: 0.15  # Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
+  second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
 sequencer:
   reach_radius_m: 0.06  # distance to the waypoint that counts as reached [m]
