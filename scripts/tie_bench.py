@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--flip", action="store_true", help="use the other mirror image than choose_mirror picks")
     ap.add_argument("--tensions", type=float, nargs="+", default=[20.0, 80.0], help="hold tensions to judge [N]")
     ap.add_argument("--second-pass", choices=["auto", "parallel", "riding"], default="auto", help="planner second_pass")
+    ap.add_argument("--extra-turns", type=int, default=0, help="planner extra_turns (full turns before waypoints 4, 5)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     world = SimWorld(a.scene, a.seed, camera_rate_hz=1.0)
@@ -55,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     p_target_exit = path_world_to_target(T_world_target, pe[None])[0]
     mirror = choose_mirror(p_target_exit) ^ a.flip
     path = plan_tying_path_world(T_world_target, 2 * tg.radius_m,
-                                 TyingPlanConfig(crossing_offset_m=a.offset, mirror=mirror, second_pass=a.second_pass),
+                                 TyingPlanConfig(crossing_offset_m=a.offset, mirror=mirror, second_pass=a.second_pass,
+                                                 extra_turns=a.extra_turns),
                                  p_world_exit=pe)
     bar = Capsule(tg.p0_world, tg.p1_world, tg.radius_m)
     w = copy.deepcopy(world.wires[0])
@@ -86,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         w.step(DT, pe, None, f_world_anchor_ext=f + np.array([0.0, 0.0, m * G]))
         t += DT
     g = wire_geometry(w.nodes_world, bar)
-    out = {"scene": a.scene, "seed": a.seed, "second_pass": a.second_pass, "speed_mps": a.speed, "crossing_offset_m": a.offset, "paid_out_m": a.wire,
+    out = {"scene": a.scene, "seed": a.seed, "second_pass": a.second_pass, "extra_turns": a.extra_turns, "speed_mps": a.speed, "crossing_offset_m": a.offset, "paid_out_m": a.wire,
            "mirror": bool(mirror), "p_target_exit_m": p_target_exit.round(3).tolist(),
            "after_flight": {"wrap_turns": g.wrap_turns, "crossing": g.crossing, "anchor_caught": g.anchor_caught,
                             "anchor_distance_m": g.anchor_distance_m,

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from flyanchor.planner import WaypointSequencer, plan_tying_path_target
+from flyanchor.planner.tying import TyingPlanConfig
 
 
 @pytest.fixture()
 def path() -> np.ndarray:
-    return plan_tying_path_target(0.05) + np.array([0.0, 0.0, 2.0])
+    return plan_tying_path_target(0.05, TyingPlanConfig(extra_turns=0)) + np.array([0.0, 0.0, 2.0])
 
 
 def test_visiting_waypoints_advances_in_order(path: np.ndarray) -> None:

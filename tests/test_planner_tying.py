@@ -37,7 +37,7 @@ EXITS_TARGET = [
 
 
 def test_six_waypoints_with_expected_layout() -> None:
-    cfg = TyingPlanConfig()
+    cfg = TyingPlanConfig(extra_turns=0)  # the paper's path
     path = plan_tying_path_target(0.05, cfg)
     assert path.shape == (N_WAYPOINTS, 3) == (6, 3)
     a = 0.025 + cfg.clearance_m + cfg.drone_radius_m
@@ -131,7 +131,7 @@ def test_thicker_bar_gives_larger_radius() -> None:
 
 def test_wire_budget() -> None:
     T = make_transform(Rotation.from_euler("z", 30, degrees=True), [2.0, 1.0, 1.8])
-    path_w = plan_tying_path_world(T, 0.05)
+    path_w = plan_tying_path_world(T, 0.05, TyingPlanConfig(extra_turns=0))
     exit_w = transform_points(T, EXITS_TARGET[0][None, :])[0]
     expected = 1.1 * (np.linalg.norm(path_w[0] - exit_w) + path_length_m(path_w))
 
@@ -176,21 +176,45 @@ def test_second_pass_follows_the_standing_part() -> None:
     first turn) for a steep one; unknown exit → parallel; forced modes override."""
     from flyanchor.planner.tying import TyingPlanConfig, standing_part_is_steep
 
-    cfg = TyingPlanConfig()
+    cfg = TyingPlanConfig(extra_turns=0)
     a = tube_half_side_m(0.04, cfg)
     s = 0.5 * cfg.crossing_offset_m
     shallow, steep = np.array([1.0, 0.25, -0.8]), np.array([1.1, 0.14, -1.78])
     # the standing part (exit → axis) at z = -a lies at x = 0.30 (in front of waypoint 3) / 0.15 (behind it)
     assert not standing_part_is_steep(shallow, 0.04) and standing_part_is_steep(steep, 0.04)
     assert not standing_part_is_steep(np.array([1.0, 0.0, 0.5]), 0.04)  # exit above the bar
-    base = plan_tying_path_target(0.04)
+    base = plan_tying_path_target(0.04, cfg)
     assert np.allclose(plan_tying_path_target(0.04, cfg, shallow), base)
     ride = plan_tying_path_target(0.04, cfg, steep)
     assert np.allclose(ride[:5], base[:5])
     assert np.isclose(ride[5, 1], -3 * s) and np.isclose(base[5, 1], +s)
     # the pass 4 → 5 runs over the top across the first turn (y = -s/2)
     assert ride[4, 1] > -s > ride[5, 1] and ride[4, 2] == ride[5, 2] == a
-    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(second_pass="riding")), ride)
-    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(second_pass="parallel"), steep), base)
+    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(extra_turns=0, second_pass="riding")), ride)
+    assert np.allclose(plan_tying_path_target(0.04, TyingPlanConfig(extra_turns=0, second_pass="parallel"), steep), base)
     with pytest.raises(ValueError):
         TyingPlanConfig(second_pass="sideways")
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_extra_turns_repeat_the_first_turn_before_the_second_pass(k: int) -> None:
+    """k more full turns (4 waypoints each) at the first pass's y between waypoints 3 and 4; the
+    path still keeps its clearance and winds k + 1 times (+ the second pass's half) round the bar."""
+    base = plan_tying_path_target(0.04, TyingPlanConfig(extra_turns=0))
+    cfg = TyingPlanConfig(extra_turns=k)
+    path = plan_tying_path_target(0.04, cfg)
+    assert path.shape == (6 + 4 * k, 3)
+    np.testing.assert_allclose(path[:4], base[:4])
+    np.testing.assert_allclose(path[-2:], base[-2:])
+    for j in range(k):
+        turn = path[4 + 4 * j: 8 + 4 * j]
+        np.testing.assert_allclose(np.sign(turn[:, [0, 2]]), [[1, 1], [-1, 1], [-1, -1], [1, -1]])
+        np.testing.assert_allclose(turn[:, 1], base[0, 1])
+    dense = sample_polyline(path, 100)
+    assert distance_to_axis(dense).min() >= 0.02 + cfg.clearance_m + cfg.drone_radius_m - 1e-9
+
+    def winding(p: np.ndarray) -> float:
+        ang = np.unwrap(np.arctan2(p[:, 2], p[:, 0]))
+        return abs(ang[-1] - ang[0]) / (2 * np.pi)
+
+    assert winding(dense) - winding(sample_polyline(base, 100)) == pytest.approx(k, abs=1e-6)

@@ -83,6 +83,7 @@ class TyingPlanConfig(BaseModel):
     crossing_offset_m: float = Field(0.30, gt=0.0, le=3.0, description="Shift along the bar (y) between the first and second pass, which makes the wire cross itself [m].")
     approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
+    extra_turns: int = Field(0, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without). 0 = the paper's six waypoints.")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
@@ -106,7 +107,8 @@ def standing_part_is_steep(p_target_exit: ArrayLike, diameter_m: float, config: 
 
 def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = None,
                            p_target_exit: ArrayLike | None = None) -> NDArray[np.float64]:
-    """Waypoints (6, 3) [m; target frame] for tying the wire around a bar of diameter ``diameter_m`` [m].
+    """Waypoints (6 + 4·extra_turns, 3) [m; target frame] for tying the wire around a bar of diameter
+    ``diameter_m`` [m]; "waypoint 3" below is the last of the turns (index 3 + 4·extra_turns).
 
     ``p_target_exit`` (3,) [m; target frame]: the wire exit, when known; ``second_pass='auto'`` uses
     the riding turn when :func:`standing_part_is_steep`, else the parallel pass.
@@ -117,16 +119,22 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
     h = cfg.approach_height_m
     riding = cfg.second_pass == "riding" or (
         cfg.second_pass == "auto" and p_target_exit is not None and standing_part_is_steep(p_target_exit, diameter_m, cfg))
-    path = np.array(
+    first = np.array(
         [
             [+a, -s, +a + h],  # 0: near side (+x), above, first-pass y
             [-a, -s, +a],  # 1: over the top to the far side
             [-a, -s, -a],  # 2: far side (-x), below
             [+a, -s, -a],  # 3: under the bar back to the near side: one turn
+        ]
+    )
+    turn = np.array([[+a, -s, +a], [-a, -s, +a], [-a, -s, -a], [+a, -s, -a]])  # one more full turn
+    last = np.array(
+        [
             [+a, +s, +a],  # 4: up the near side, shifted along y: crosses the first wire segment
             [-a, -3 * s if riding else +s, +a],  # 5: over the top again (across the first turn), hover behind
         ]
     )
+    path = np.vstack([first] + [turn] * cfg.extra_turns + [last])
     return mirror_path_target(path) if cfg.mirror else path
 
 
@@ -141,7 +149,7 @@ def plan_tying_path_world(
     T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None,
     p_world_exit: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
-    """Waypoints (6, 3) [m; world] of :func:`plan_tying_path_target` mapped by ``T_world_target`` (4, 4);
+    """Waypoints (6 + 4·extra_turns, 3) [m; world] of :func:`plan_tying_path_target` mapped by ``T_world_target`` (4, 4);
     ``p_world_exit`` (3,) [m; world]: the wire exit, when known (chooses the second pass)."""
     T = check_transform("T_world_target", T_world_target)
     e = None
@@ -235,11 +243,12 @@ def crosses_first_wire_segment(path_target: ArrayLike, p_target_wire_exit: Array
     tested for a proper intersection; the second pass must also be nearer the robot (larger x).
     """
     pts = check_points("path_target", path_target)
-    if len(pts) != N_WAYPOINTS:
-        raise ValueError(f"path_target must have {N_WAYPOINTS} waypoints, got {len(pts)}")
+    if len(pts) < N_WAYPOINTS or (len(pts) - N_WAYPOINTS) % 4:
+        raise ValueError(f"path_target must have {N_WAYPOINTS} + 4·k waypoints, got {len(pts)}")
     e = check_vector("p_target_wire_exit", p_target_wire_exit, 3)
     w0, w1 = e[[1, 2]], np.array([pts[1, 1], 0.0])
-    s0, s1 = pts[3, [1, 2]], pts[4, [1, 2]]
+    i3 = len(pts) - 3  # the last turn's waypoint 3, then 4
+    s0, s1 = pts[i3, [1, 2]], pts[i3 + 1, [1, 2]]
 
     def cross(o: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
         return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
@@ -247,7 +256,7 @@ def crosses_first_wire_segment(path_target: ArrayLike, p_target_wire_exit: Array
     d1, d2 = cross(w0, w1, s0), cross(w0, w1, s1)
     d3, d4 = cross(s0, s1, w0), cross(s0, s1, w1)
     proper = (d1 * d2 < 0.0) and (d3 * d4 < 0.0)
-    return bool(proper and min(pts[3, 0], pts[4, 0]) > 0.0)
+    return bool(proper and min(pts[i3, 0], pts[i3 + 1, 0]) > 0.0)
 
 
 @dataclass(frozen=True)
