@@ -34,10 +34,11 @@ solve and contact forces compiled by numba: 251 nodes (2 cm), 1 wire ≈ 155–1
 0.3× real time, machine loaded.) Why
 still this choice: the variable rest length is a hard requirement (winding is how CubiX moves)
 and only the numpy rope has it; the flexcomp's speed does not help if every length change needs a
-recompile. It is *not* fast enough for the four-wire scene in real time yet; the next steps are
-to step all wires of a scene as one batched array (the chain solve is already O(N) per wire),
-fewer substeps (2 were unstable before the geometric-stiffness term below was added; not
-re-verified), or numba.
+recompile. Box / plane collisions and the broadphase are compiled too (``wire_kernels``; numpy
+references kept and compared by tests): ``flyanchor.bench.sim_benchmark`` (four_frames, 4 flying
+drones on wires, 30 Hz RGB-D) went from ≈ 0.33 to ≈ 0.44–0.46× real time. Still not real time; what
+is left in Python is the capsule-contact set-up, self-contact and the per-substep bookkeeping — next
+steps: compile those, or step all wires of a scene as one batched array.
 
 Model
 -----
@@ -89,6 +90,12 @@ Known limitations
   quasi-static, at most half a segment a pass). Self-contact has no friction.
 * Box and plane contacts keep the displacement friction above, which fights the chain solve: a
   wire resting on CubiX jitters at a few cm/s and does not fall asleep.
+* Projections out of boxes can fling a node: the velocity after a substep is (p − x)/h, so a deep
+  box penetration resolved in one substep gives a node > 100 m/s for a substep (seen in
+  ``test_wire_collides_with_ground_and_box``; it is damped at once there). A velocity cap was tried
+  and dropped: it left nodes inside the box. A drone falling on its short tail round a bar with the
+  motors off (the mission's hang phase, cliff seed 0) has made the rope diverge (tension → ∞);
+  the cause is not isolated, such flings are the suspect.
 * Boxes collide with nodes only (no segment interiors); self-contact is resolved only near
   capsules (``self_contact_margin_m``); a rope dragged very fast (> ~5 m/s) into a taut state
   stretches past the 1 % tolerance, as a real elastic line with this EA would.
