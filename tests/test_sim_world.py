@@ -106,3 +106,30 @@ def test_wires_collide_with_every_target_bar_of_the_scene(scene: str) -> None:
             assert match[0].radius_m == pytest.approx(t.radius_m)
     finally:
         w.close()
+
+
+def test_a_drone_with_its_motors_off_falls_on_its_wire_and_stays_within_it() -> None:
+    """Motors off in the air: the drone falls (the rope solve carries it as the wire's end mass) and
+    its body never gets further from the exit than the paid-out wire; nothing diverges."""
+    world = SimWorld("cliff", 5)
+    try:
+        world.winch_command(0, 0.7)
+        world.set_helipads(True)
+        world.advance(1.0)
+        assert world.takeoff(0)
+        world.advance(3.0)  # climbing against the 0.7 m wire: held back
+        z0 = float(world.truth.p_world_drone(0)[2])
+        world.drones[0].emergency()
+        max_dist, z_after = 0.0, []
+        for k in range(int(2.0 / world.dt)):
+            world.step()
+            p = world.data.site_xpos[world.index.anchor_site_ids[0]]
+            assert np.all(np.isfinite(p))
+            max_dist = max(max_dist, float(np.linalg.norm(p - world._p_exit(0))))
+            if k == int(0.2 / world.dt):
+                z_after.append(float(world.truth.p_world_drone(0)[2]))
+        assert max_dist <= world.winch_reading(0).paid_out_m * 1.03 + 0.02
+        assert z_after[0] < z0 - 0.05  # it fell
+        assert world.truth.wire_tension_n(0) < 50.0
+    finally:
+        world.close()

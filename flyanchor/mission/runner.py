@@ -55,6 +55,8 @@ class MissionConfig(BaseModel):
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
     hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone's motors go off and it hangs on its wire, dragged onto the bar by the winding winch [N] (≤ lock_tension_n)")
+    lower_time_s: float = Field(1.5, ge=0.0, description="at hang_tension_n the drone first sinks onto its taut wire for this long before its motors go off [s]")
+    lower_rc: int = Field(30, ge=0, le=100, description="rc throttle (down) while sinking onto the wire [-100..100]")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off at lock tension, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
@@ -162,6 +164,9 @@ class MissionRunner:
             p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
             if a.sequencer.done and a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
+        elif a.state == "lowering":
+            link.send_rc(0, 0, -self.config.lower_rc, 0)  # sink slowly onto the taut wire
+            return
         elif a.state == "tension" and a.p_hold_world is not None:
             p_ref = a.p_hold_world  # hold where the tying flight ended; the winding wire drags it to the bar
         else:
@@ -313,11 +318,16 @@ class MissionRunner:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
                 if a.index in pending and T >= self.config.hang_tension_n:
+                    # lower the drone onto its wire (it settles on its tail instead of dropping and
+                    # whipping round the bar), then motors off
                     pending.discard(a.index)
+                    a.state = "lowering"
+                    a.t_hang = self.rig.time_s
+                elif a.state == "lowering" and self.rig.time_s - a.t_hang >= self.config.lower_time_s:
                     self.rig.drones[a.index].emergency()
                     a.state = "hanging"
                     a.t_hang = self.rig.time_s
-                elif (a.index not in pending and T >= self.config.lock_tension_n
+                elif (a.state == "hanging" and T >= self.config.lock_tension_n
                       and self.rig.time_s - a.t_hang >= self.config.lock_settle_s):
                     if a.state != "locked":
                         w.hold()

@@ -61,6 +61,8 @@ class SimWorldConfig(BaseModel):
     wire_every: int = Field(1, ge=1, description="physics steps per wire/winch step [-] (wire dt = wire_every × timestep). The wire's pull on a 92 g drone is coupled explicitly: stability needs (EA / L)·dt² / m_drone < 1, so keep 1 unless the wires are long and soft")
     wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
     wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
+    hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")
+    hanging_min_height_m: float = Field(0.05, ge=0.0, description="below this height of its anchor a motors-off drone is left to MuJoCo (it lies on the ground) [m]")
     wire_force_max_n: float = Field(20.0, gt=0.0, le=500.0, description="largest wire pull applied to a drone [N] (≈ 20× a Tello's weight; a tied drone is dragged along anyway)")
     wire_segment_m: float = Field(0.02, gt=0.0, le=0.5, description="wire segment length at start [m]; ≲ the bar radius, so that a wrap has enough contact nodes for its friction (the cost hardly depends on the node count)")
     initial_slack_m: float = Field(0.3, ge=0.0, description="wire paid out beyond the exit→anchor distance at start [m]")
@@ -232,6 +234,25 @@ class SimWorld:
         q[k] = math.copysign(hs[k] + 0.01, a_l[k])  # over the edge
         return np.vstack([pe, c + R @ up, c + R @ q, pa])
 
+    def _hanging(self, i: int) -> bool:
+        """Whether drone ``i`` hangs on its wire with the motors off (emergency, undocked, above the ground)."""
+        return (self.config.hanging_drone_on_wire and not self._docked[i] and self.drones[i].mode == "emergency"
+                and float(self._p_anchor(i)[2]) > self.config.hanging_min_height_m)
+
+    def _follow_wire_end(self, i: int) -> None:
+        """Put drone ``i``'s body where its wire's free end is (anchor site on the end node), with the
+        end node's velocity; its orientation is kept and its spin damped."""
+        m, d = self.model, self.data
+        wire = self.wires[i]
+        b = int(self.index.drone_body_ids[i])
+        adr = self.index.drone_qpos_adrs[i]
+        dof = int(m.jnt_dofadr[self.index.drone_joint_ids[i]])
+        offset = self._p_anchor(i) - d.xpos[b]
+        d.qpos[adr:adr + 3] = wire.p_world_anchor - offset
+        d.qvel[dof:dof + 3] = wire.velocities_world[-1]
+        d.qvel[dof + 3:dof + 6] *= 0.9
+        mujoco.mj_kinematics(m, d)
+
     def _p_exit(self, i: int) -> NDArray[np.float64]:
         return self.data.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
 
@@ -251,7 +272,15 @@ class SimWorld:
             drone.step(self.dt)
         d.qfrc_applied[:] = 0.0
         a = min(1.0, self.dt / max(self.config.wire_force_tau_s, 1e-9))
+        hanging = [self._hanging(i) for i in range(len(self.drones))]
         for i, wire in enumerate(self.wires):
+            if hanging[i]:
+                # motors off in the air: the drone is the wire's end mass, integrated inside the rope
+                # solve (implicit, as the tie judge's free anchor), and its body follows that solution
+                self._f_drone[i] = np.zeros(3)
+                mujoco.mj_applyFT(m, d, wire.force_on_exit_world, np.zeros(3), self._p_exit(i),
+                                  int(self.index.cubix_body_id), d.qfrc_applied)
+                continue
             # explicit coupling with a 92 g body: a taut wire's last segment (short once the wire lies on a bar)
             # is a spring too stiff for the step, so the drone feels the pull through a first-order lag and
             # a cap (the hook's compliance); the wire itself keeps the kinematic anchor exact
@@ -276,7 +305,11 @@ class SimWorld:
                 wire.obstacles = [*self.obstacles, cubix]
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
                 L = winch.update(h, wire.tension_at_exit_n)
-                wire.step(h, self._p_exit(i), self._p_anchor(i), paid_out_m=L)
+                if hanging[i]:
+                    wire.step(h, self._p_exit(i), None, paid_out_m=L)
+                    self._follow_wire_end(i)
+                else:
+                    wire.step(h, self._p_exit(i), self._p_anchor(i), paid_out_m=L)
         self._t265_step(self.dt)
 
     def advance(self, duration_s: float) -> None:
