@@ -32,7 +32,8 @@ def test_scan_finds_the_cliff_bar_within_2cm_3deg_and_plans_a_tie(cliff: SimWorl
     assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
     assert abs(est.diameter_m / 2 - truth.radius_m) <= 0.01
     a = runner.anchors[0]
-    assert a.target_id == est.id and a.path_world is not None and a.path_world.shape == (6, 3)
+    assert a.target_id == est.id and a.path_world is not None
+    assert a.path_world.shape == (6 + 4 * StackConfig().planner.extra_turns, 3)
     assert all(d.mode == "landed" for d in cliff.drones)  # nothing took off during scan and plan
 
 

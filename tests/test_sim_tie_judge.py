@@ -26,9 +26,10 @@ T_WORLD_TARGET = make_transform(np.eye(3), P_BAR)
 
 
 def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps: float = 0.8,
-        p_exit: np.ndarray = P_EXIT, second_pass: str = "auto") -> Wire:
-    """Fly the drone from waypoint 0 along the first ``n_waypoints`` of the path planned for ``p_exit``."""
-    cfg = TyingPlanConfig(second_pass=second_pass)
+        p_exit: np.ndarray = P_EXIT, second_pass: str = "auto", extra_turns: int = 0) -> Wire:
+    """Fly the drone from waypoint 0 along the first ``n_waypoints`` of the path planned for ``p_exit``
+    (the paper's six-waypoint path unless ``extra_turns``)."""
+    cfg = TyingPlanConfig(second_pass=second_pass, extra_turns=extra_turns)
     path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR, cfg, p_world_exit=p_exit)[:n_waypoints]
     n = int(round(paid_out_m / seg_m)) + 1
     P = WireParams()
@@ -55,7 +56,7 @@ def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps:
 
 @pytest.fixture(scope="module")
 def full_wrap() -> Wire:
-    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR)
+    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR, TyingPlanConfig(extra_turns=0))
     budget = check_wire_budget(path, P_EXIT, 2.5, p_world_bar=P_BAR, bar_diameter_m=2 * R_BAR)
     assert budget.ok  # the planner's own budget says 2.5 m is enough
     return fly(2.5)
@@ -68,7 +69,7 @@ def half_wrap() -> Wire:
 
 @pytest.fixture(scope="module")
 def short_wire() -> Wire:
-    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR)
+    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR, TyingPlanConfig(extra_turns=0))
     assert not check_wire_budget(path, P_EXIT, 1.3, p_world_bar=P_BAR, bar_diameter_m=2 * R_BAR).ok
     return fly(1.3)  # the paper's failure: too little wire paid out
 
@@ -90,7 +91,7 @@ def test_geometry_of_a_half_wrap(half_wrap: Wire) -> None:
 
 def test_short_wire_never_forms_the_crossing(short_wire: Wire) -> None:
     """Too little wire: the drone is held back, the wire is not where the path assumed."""
-    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR)
+    path = plan_tying_path_world(T_WORLD_TARGET, 2 * R_BAR, TyingPlanConfig(extra_turns=0))
     g = wire_geometry(short_wire.nodes_world, BAR)
     assert not g.crossing
     assert np.linalg.norm(short_wire.p_world_anchor - path[-1]) > 0.1  # did not reach waypoint 5
