@@ -18,6 +18,7 @@ import json
 import math
 import os
 import signal
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -203,8 +204,8 @@ def test_ctrl_c_or_crash_mid_phase_lands_holds_and_writes_the_report(tmp_path: P
                 if len(flying_reads) == 10:
                     if fault == "sigint":
                         os.kill(os.getpid(), signal.SIGINT)
-                        for _ in range(1000):  # the interpreter raises KeyboardInterrupt here at the latest
-                            pass
+                        for _ in range(5000):  # the interpreter raises KeyboardInterrupt in here (≤ 5 s even under load)
+                            time.sleep(0.001)
                         raise AssertionError("SIGINT was not delivered")
                     raise RuntimeError("injected mid-phase")
 
@@ -435,10 +436,11 @@ def test_ctrl_c_is_deferred_while_the_robot_is_made_safe() -> None:
     notes: list[str] = []
     with _sigint_deferred(notes.append):
         os.kill(os.getpid(), signal.SIGINT)
-        for _ in range(1000):  # let the interpreter run the handler
-            pass
+        deadline = time.monotonic() + 5.0  # let the interpreter run the handler (signals arrive asynchronously)
+        while not notes and time.monotonic() < deadline:
+            time.sleep(0.001)
     assert notes == ["Ctrl-C ignored while the robot is being made safe"]
     with pytest.raises(KeyboardInterrupt):  # the previous handler is back
         os.kill(os.getpid(), signal.SIGINT)
-        for _ in range(1000):
-            pass
+        for _ in range(5000):
+            time.sleep(0.001)

@@ -56,7 +56,7 @@ class FakeWinch:
 def test_sim_adapters_conform(world: SimWorld) -> None:
     cam, link, winch = SimRgbdSource(world), SimDroneLink(world, 0, name="a0"), LimitedWinch(SimWinchDrive(world, 0))
     assert isinstance(cam, RgbdSource) and isinstance(link, DroneLink) and isinstance(winch, WinchDrive)
-    frames = check_rgbd_source(cam, frames=2, step=world.step, max_reads=500)
+    frames = check_rgbd_source(cam, frames=2, step=world.step, max_reads=500, timeout_s=120.0)  # a bound, not a speed check
     assert frames[1].timestamp_s > frames[0].timestamp_s and frames[0].depth_m.shape == (120, 212)
     check_conformance(link)
     check_conformance(winch)
