@@ -54,10 +54,10 @@ class MissionConfig(BaseModel):
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
-    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone's motors go off and it hangs on its wire, dragged onto the bar by the winding winch [N] (≤ lock_tension_n)")
+    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone starts sinking onto its wire (its motors then go off and it hangs on the wire) [N]")
     lower_time_s: float = Field(1.5, ge=0.0, description="at hang_tension_n the drone first sinks onto its taut wire for this long before its motors go off [s]")
     lower_rc: int = Field(30, ge=0, le=100, description="rc throttle (down) while sinking onto the wire [-100..100]")
-    lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off at lock tension, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
+    lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
     drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
@@ -88,7 +88,7 @@ class Anchor:
     t_tying_start: float | None = None
     t_tying_done: float | None = None
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
-    t_hang: float = 0.0  # when its motors went off at lock tension [s]
+    t_hang: float = 0.0  # when it began sinking onto its wire, then when its motors went off [s]
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
 
@@ -168,7 +168,7 @@ class MissionRunner:
             link.send_rc(0, 0, -self.config.lower_rc, 0)  # sink slowly onto the taut wire
             return
         elif a.state == "tension" and a.p_hold_world is not None:
-            p_ref = a.p_hold_world  # hold where the tying flight ended; the winding wire drags it to the bar
+            p_ref = a.p_hold_world  # hold where the tying flight ended while the slack is wound in
         else:
             p_ref = a.ekf.p_world  # hold: damp the velocity only
         cmd = a.pid.step(a.ekf.p_world, a.ekf.v_world, p_ref, a.ekf.yaw_world, self.dt)
@@ -299,8 +299,7 @@ class MissionRunner:
         self._until("tying", lambda: all(finished(a) for a in side), side)
         for a in side:
             # tensioning: the drone holds the place where its tying flight ended (its own drift would
-            # otherwise carry it off while the slack is wound in); the winch is stronger than its
-            # thrust, so the wire drags it back onto the bar, where its hook catches on the crossing
+            # otherwise carry it off while the slack is wound in) until the wire is taut
             a.state = "tension"
             a.p_hold_world = a.ekf.p_world.copy()
             if a.t_tying_done is None:
@@ -312,8 +311,8 @@ class MissionRunner:
         pending = set(a.index for a in side)
 
         def locked() -> bool:
-            # a taut wire (hang_tension_n): motors off, the anchor hangs on its wire and the winch
-            # keeps winding until the lock tension holds with the hook pulled into the crossing
+            # a taut wire (hang_tension_n): the drone sinks onto it, motors off, and the winch keeps
+            # winding until the lock tension holds with the anchor hanging on its wrap
             for a in side:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
@@ -329,9 +328,8 @@ class MissionRunner:
                     a.t_hang = self.rig.time_s
                 elif (a.state == "hanging" and T >= self.config.lock_tension_n
                       and self.rig.time_s - a.t_hang >= self.config.lock_settle_s):
-                    if a.state != "locked":
-                        w.hold()
-                        a.state = "locked"
+                    w.hold()
+                    a.state = "locked"
             return all(a.state == "locked" for a in side)
 
         self._until("tension", locked, side)
