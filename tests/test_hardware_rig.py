@@ -186,9 +186,20 @@ def _report(out: Path) -> dict:
     return json.loads((out / "report.json").read_text())
 
 
+@pytest.fixture
+def sigint_raises():
+    """SIGINT raises KeyboardInterrupt for the test, whatever this process inherited (a shell starts
+    background jobs with SIGINT ignored, and Python then keeps ignoring it)."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 # ---------------------------------------------------------------------------------- emulator tests
 @pytest.mark.parametrize("fault", ["sigint", "crash"])
-def test_ctrl_c_or_crash_mid_phase_lands_holds_and_writes_the_report(tmp_path: Path, fault: str) -> None:
+def test_ctrl_c_or_crash_mid_phase_lands_holds_and_writes_the_report(tmp_path: Path, fault: str, sigint_raises) -> None:
     hosts = ["127.0.0.61", "127.0.0.62"] if fault == "sigint" else ["127.0.0.63", "127.0.0.64"]
     port = 28861 if fault == "sigint" else 28863
     expected, reason = {"sigint": (KeyboardInterrupt, "KeyboardInterrupt: "),
@@ -432,7 +443,7 @@ def test_registered_backends_are_used_and_the_limited_winch_conforms(tmp_path: P
         register_device_backend("pose_source", "static", factory)
 
 
-def test_ctrl_c_is_deferred_while_the_robot_is_made_safe() -> None:
+def test_ctrl_c_is_deferred_while_the_robot_is_made_safe(sigint_raises) -> None:
     notes: list[str] = []
     with _sigint_deferred(notes.append):
         os.kill(os.getpid(), signal.SIGINT)
