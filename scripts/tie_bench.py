@@ -21,11 +21,10 @@ import numpy as np
 
 from flyanchor.frames import make_transform
 from flyanchor.planner.tying import TyingPlanConfig, choose_mirror, path_world_to_target, plan_tying_path_world
-from flyanchor.sim.tie_judge import judge_tie, wire_geometry
+from flyanchor.sim.tie_judge import fly_point_mass_drone, judge_tie, wire_geometry
 from flyanchor.sim.wire import Capsule
 from flyanchor.sim.world import SimWorld
 
-G = 9.80665
 DT = 0.002
 
 
@@ -61,8 +60,6 @@ def main(argv: list[str] | None = None) -> int:
                                  p_world_exit=pe)
     bar = Capsule(tg.p0_world, tg.p1_world, tg.radius_m)
     w = copy.deepcopy(world.wires[0])
-    P = w.params
-    m = P.anchor_mass_kg
     pa, L0 = w.p_world_anchor, w.paid_out_m
     n_pay = int(max(0.0, a.wire - L0) / 0.242 / DT) + 1
     for k in range(n_pay):  # pay out at the winch's speed with the drone docked
@@ -71,22 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     n_go = int(np.linalg.norm(d) / 0.5 / DT) + 1
     for k in range(n_go):  # climb to waypoint 0
         w.step(DT, pe, pa + d * (k + 1) / n_go)
-    seglen = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seglen)])
-
-    def carrot(s: float) -> np.ndarray:
-        s = min(s, cum[-1])
-        k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seglen) - 1)
-        return path[k] + (s - cum[k]) / seglen[k] * (path[k + 1] - path[k])
-
-    t, t0 = 0.0, time.perf_counter()
-    for _ in range(int((cum[-1] / a.speed + 2.0) / DT)):
-        f = m * (25.0 * (carrot(a.speed * t) - w.p_world_anchor) - 8.0 * w.velocities_world[-1])
-        nf = float(np.linalg.norm(f))
-        if nf > 1.5:
-            f *= 1.5 / nf
-        w.step(DT, pe, None, f_world_anchor_ext=f + np.array([0.0, 0.0, m * G]))
-        t += DT
+    t0 = time.perf_counter()
+    fly_point_mass_drone(w, path, pe, a.speed, extra_time_s=2.0, dt=DT)
     g = wire_geometry(w.nodes_world, bar)
     out = {"scene": a.scene, "seed": a.seed, "second_pass": a.second_pass, "extra_turns": a.extra_turns, "speed_mps": a.speed, "crossing_offset_m": a.offset, "paid_out_m": a.wire,
            "mirror": bool(mirror), "p_target_exit_m": p_target_exit.round(3).tolist(),

@@ -13,10 +13,9 @@ import pytest
 
 from flyanchor.frames import make_transform
 from flyanchor.planner.tying import TyingPlanConfig, check_wire_budget, plan_tying_path_world, standing_part_is_steep
-from flyanchor.sim.tie_judge import judge_tie, wire_geometry, wrap_turns_about
+from flyanchor.sim.tie_judge import fly_point_mass_drone, judge_tie, wire_geometry, wrap_turns_about
 from flyanchor.sim.wire import Capsule, Plane, Wire, WireParams
 
-G = 9.80665
 DT = 0.002
 R_BAR = 0.02
 P_BAR = np.array([0.0, 0.0, 2.0])
@@ -34,23 +33,7 @@ def fly(paid_out_m: float, n_waypoints: int = 6, seg_m: float = 0.03, speed_mps:
     n = int(round(paid_out_m / seg_m)) + 1
     P = WireParams()
     w = Wire(n, P, p_exit, path[0], paid_out_m=paid_out_m, obstacles=[BAR, Plane()])
-    m = P.anchor_mass_kg
-    seglen = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seglen)])
-
-    def carrot(s: float) -> np.ndarray:
-        s = min(s, cum[-1])
-        k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seglen) - 1)
-        return path[k] + (s - cum[k]) / seglen[k] * (path[k + 1] - path[k])
-
-    t = 0.0
-    for _ in range(int((cum[-1] / speed_mps + 1.5) / DT)):
-        f = m * (25.0 * (carrot(speed_mps * t) - w.p_world_anchor) - 8.0 * w.velocities_world[-1])
-        nf = float(np.linalg.norm(f))
-        if nf > 1.5:  # Tello-class thrust margin [N]
-            f *= 1.5 / nf
-        w.step(DT, p_exit, None, f_world_anchor_ext=f + np.array([0, 0, m * G]))
-        t += DT
+    fly_point_mass_drone(w, path, p_exit, speed_mps, extra_time_s=1.5, dt=DT)
     return w
 
 

@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from flyanchor.sim.wire import Capsule, Wire, closest_points_segments
 from flyanchor.sim.winch import Winch, WinchParams
-from flyanchor.validate import check_points, check_positive
+from flyanchor.validate import check_points, check_positive, check_vector
 
 
 @dataclass(frozen=True)
@@ -183,6 +183,36 @@ def wire_geometry(
     return WireGeometry(turns, n_contact, crossing, later_over, caught, anchor_dist)
 
 
+def fly_point_mass_drone(wire: Wire, path_world: ArrayLike, p_world_exit: ArrayLike, speed_mps: float, *,
+                         extra_time_s: float = 1.5, dt: float = 0.002, thrust_margin_n: float = 1.5) -> None:
+    """Fly ``wire``'s free anchor as a scripted drone along the polyline ``path_world`` (K, 3) [m; world],
+    in place: a carrot moves along the path at ``speed_mps`` [m/s] and a PD force (25 /s², 8 /s)
+    beyond hover, capped at ``thrust_margin_n`` [N] (a Tello-class margin), pulls the point mass
+    toward it; the exit stays at ``p_world_exit`` (3,). Runs path length / speed + ``extra_time_s``
+    [s] in steps of ``dt`` [s]. For tests and benches of tying paths (no flight controller, no camera)."""
+    path = check_points("path_world", path_world)
+    pe = check_vector("p_world_exit", p_world_exit, 3)
+    speed = check_positive("speed_mps", speed_mps)
+    m = wire.params.anchor_mass_kg
+    seglen = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seglen)])
+
+    def carrot(s: float) -> NDArray[np.float64]:
+        s = min(s, cum[-1])
+        k = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seglen) - 1)
+        return path[k] + (s - cum[k]) / seglen[k] * (path[k + 1] - path[k])
+
+    hover = np.array([0.0, 0.0, m * wire.params.gravity_mps2])
+    t = 0.0
+    for _ in range(int((cum[-1] / speed + extra_time_s) / dt)):
+        f = m * (25.0 * (carrot(speed * t) - wire.p_world_anchor) - 8.0 * wire.velocities_world[-1])
+        nf = float(np.linalg.norm(f))
+        if nf > thrust_margin_n:
+            f *= thrust_margin_n / nf
+        wire.step(dt, pe, None, f_world_anchor_ext=f + hover)
+        t += dt
+
+
 def judge_tie(
     wire: Wire,
     target: Capsule,
@@ -290,4 +320,4 @@ def judge_tie(
     )
 
 
-__all__ = ["TieResult", "WireGeometry", "bar_frame", "judge_tie", "to_bar_frame", "wire_geometry", "wrap_turns_about"]
+__all__ = ["TieResult", "WireGeometry", "bar_frame", "fly_point_mass_drone", "judge_tie", "to_bar_frame", "wire_geometry", "wrap_turns_about"]
