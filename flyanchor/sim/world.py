@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -163,6 +164,9 @@ class SimWorld:
         self.dt = float(self.model.opt.timestep)
         self.t = 0.0
         self._step_count = 0
+        #: Wall time [s] spent per phase of :meth:`step` (keys ``drones``, ``coupling``, ``mujoco``,
+        #: ``wires``, ``sensors``), accumulated while this is a dict (``flyanchor.bench``); None: not timed.
+        self.step_timing: dict[str, float] | None = None
         cam = self.scenario.sensors.camera
         self.camera = D455Camera(
             self.model, self.index.camera_name, width=width or cam.width_px, height=height or cam.height_px,
@@ -262,6 +266,8 @@ class SimWorld:
     # -------------------------------------------------------------------------------- stepping
     def step(self) -> None:
         """Advance one physics step (``self.dt``)."""
+        tm = self.step_timing
+        t0 = time.perf_counter() if tm is not None else 0.0
         m, d = self.model, self.data
         for i, drone in enumerate(self.drones):
             if self._docked[i] and drone.mode != "landed":
@@ -270,6 +276,10 @@ class SimWorld:
                 d.eq_active[self.index.dock_eq_ids[i]] = 0
                 self._docked[i] = False
             drone.step(self.dt)
+        if tm is not None:
+            t1 = time.perf_counter()
+            tm["drones"] = tm.get("drones", 0.0) + (t1 - t0)
+            t0 = t1
         d.qfrc_applied[:] = 0.0
         a = min(1.0, self.dt / max(self.config.wire_force_tau_s, 1e-9))
         hanging = [self._hanging(i) for i in range(len(self.drones))]
@@ -293,7 +303,15 @@ class SimWorld:
                               int(self.index.drone_body_ids[i]), d.qfrc_applied)
             mujoco.mj_applyFT(m, d, wire.force_on_exit_world, np.zeros(3), self._p_exit(i),
                               int(self.index.cubix_body_id), d.qfrc_applied)
+        if tm is not None:
+            t1 = time.perf_counter()
+            tm["coupling"] = tm.get("coupling", 0.0) + (t1 - t0)
+            t0 = t1
         mujoco.mj_step(m, d)
+        if tm is not None:
+            t1 = time.perf_counter()
+            tm["mujoco"] = tm.get("mujoco", 0.0) + (t1 - t0)
+            t0 = t1
         self._step_count += 1
         self.t += self.dt
         if self._step_count % self.config.wire_every == 0:
@@ -310,7 +328,13 @@ class SimWorld:
                     self._follow_wire_end(i)
                 else:
                     wire.step(h, self._p_exit(i), self._p_anchor(i), paid_out_m=L)
+        if tm is not None:
+            t1 = time.perf_counter()
+            tm["wires"] = tm.get("wires", 0.0) + (t1 - t0)
+            t0 = t1
         self._t265_step(self.dt)
+        if tm is not None:
+            tm["sensors"] = tm.get("sensors", 0.0) + (time.perf_counter() - t0)
 
     def advance(self, duration_s: float) -> None:
         """Advance by ``duration_s`` [s] of simulated time."""
