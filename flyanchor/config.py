@@ -21,6 +21,7 @@ from flyanchor.planner.tying import TyingPlanConfig
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.pipeline import RecognitionConfig
 from flyanchor.targets.manager import TargetsConfig
+from flyanchor.wire_drive.drive import DriveConfig
 from flyanchor.wire_drive.statics import WireDriveConfig
 
 
@@ -62,6 +63,7 @@ class StackConfig(BaseModel):
     anchor_ekf: AnchorEkfConfig = Field(default_factory=AnchorEkfConfig, description="anchor EKF and gating")
     pid: PidConfig = Field(default_factory=PidConfig, description="anchor PID controller and rc conversion")
     wire_drive: WireDriveConfig = Field(default_factory=WireDriveConfig, description="winches and wire statics")
+    drive: DriveConfig = Field(default_factory=DriveConfig, description="driving CubiX on its tied wires (after the anchors lock)")
 
 
 def default_stack_config_path() -> Path:

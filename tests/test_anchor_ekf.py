@@ -246,6 +246,30 @@ def test_later_observation_far_from_estimate_is_rejected() -> None:
     assert f.update(x0[0:3] + [0.25, 0.0, 0.0]) == "camera"
 
 
+@pytest.mark.parametrize("growth", [0.0, 0.1])
+def test_an_estimate_knocked_off_past_the_gate_reacquires_only_with_gate_growth(growth: float) -> None:
+    """The drone really is 0.5 m from where the filter believes (its estimate was dragged off while
+    the drone hung at a bar): the paper's fixed gate refuses it for ever, the growing gate takes it
+    back after (0.5 - 0.3) / 0.1 = 2 s and the estimate then follows the camera."""
+    cfg = AnchorEkfConfig(c_anchor_m=0.3, gate_growth_mps=growth, gate_max_m=0.8)
+    f = AnchorEkf(T_WORLD_INIT, cfg)
+    od = AnchorOdometry(np.array([0.0, 0.0, 0.8]), np.zeros(3), 0.0)
+    assert f.update([1.0, 2.0, 0.8], od) == "init"
+    p_true = np.array([1.5, 2.0, 0.8])  # still, and seen there by the camera
+    t_accepted = None
+    for k in range(1, 151):  # 5 s at 30 Hz
+        f.predict(1.0 / 30.0)
+        if f.update(p_true, od) in ("both", "camera") and t_accepted is None:
+            t_accepted = k / 30.0
+    if growth == 0.0:
+        assert t_accepted is None and f.n_camera_rejected == 150
+        assert np.linalg.norm(f.p_world - p_true) > 0.45
+    else:
+        assert t_accepted == pytest.approx(2.0, abs=0.1) and f.n_reacquired == 1
+        assert np.linalg.norm(f.p_world - p_true) < 0.03
+        assert f.gate_radius_m == pytest.approx(0.3)  # back to the nominal gate while fixes arrive
+
+
 # --------------------------------------------------------------------------------------------------
 # Synthetic flights
 # --------------------------------------------------------------------------------------------------

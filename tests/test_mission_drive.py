@@ -1,28 +1,36 @@
-"""The drive phase notices a tie that slips (flyanchor.mission.runner.MissionRunner.drive).
+"""The drive phase (flyanchor.mission.runner.MissionRunner.drive on flyanchor.wire_drive.drive).
 
-A minimal rig (no simulator): winches whose tension follows a scripted profile while winding. The
-stack only sees winch readings, so a wire that goes slack while it is being wound means its anchor
-has come off the target: the drive must fail with that anchor and reason, and leave every winch
-holding.
+A minimal rig without the simulator: CubiX is a point body standing on the ground or hanging on
+straight elastic wires from its exits to tie points, in quasi-static equilibrium (minimum of the
+wires' elastic energy plus gravity, the ground a bound) after every control period. Each wire
+holds more than its straight length (wrap, tail, sag: an offset the stack does not know), and the
+stack's tie points are a few centimetres off the true ones. The truth — the body's position — is
+checked against what each move commanded; a tie that gives way must fail the drive naming it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from flyanchor.config import load_stack_config
 from flyanchor.hardware.protocols import WinchState
 from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
 
+G = 9.80665
+K_N_PER_M = 4000.0  # wire stiffness (straight-line elastic)
+MASS_KG = 8.0
+Z_GROUND_M = 0.2  # body centre when standing
 
-class ScriptedWinch:
-    def __init__(self, tension_of_wound_m) -> None:
-        self.paid_out_m, self.target_m, self.speed_mps, self.held = 3.0, 3.0, 0.0, False
-        self.start_m = 3.0
-        self.tension_of_wound_m = tension_of_wound_m
+
+class Winch:
+    def __init__(self, paid_out_m: float) -> None:
+        self.paid_out_m, self.target_m, self.speed_mps, self.held = paid_out_m, paid_out_m, 0.0, True
+        self.tension_n = 0.0
 
     def command_length(self, target_m: float, speed_mps: float) -> None:
+        assert 0.0 <= speed_mps <= 0.242 + 1e-9
         self.target_m, self.speed_mps, self.held = target_m, speed_mps, False
 
     def hold(self) -> None:
@@ -33,12 +41,55 @@ class ScriptedWinch:
         self.paid_out_m += float(np.clip(d, -self.speed_mps * dt, self.speed_mps * dt))
 
     def read(self) -> WinchState:
-        return WinchState(self.paid_out_m, float(self.tension_of_wound_m(self.start_m - self.paid_out_m)))
+        return WinchState(self.paid_out_m, self.tension_n)
 
 
-class FakeRig:
-    def __init__(self, winches: list[ScriptedWinch]) -> None:
-        self.winches, self.drones, self.t = winches, [object()] * len(winches), 0.0
+class QuasiStaticCubix:
+    """The rig: body position ``p_world`` (3,) [m] is the truth the stack never reads directly."""
+
+    def __init__(self, exits_body: np.ndarray, ties_world: np.ndarray, offsets_m: np.ndarray,
+                 lock_tension_n: float = 8.0, slip_above_n: dict[int, float] | None = None) -> None:
+        self.exits, self.ties, self.offsets = exits_body, ties_world, offsets_m
+        self.p_world = np.array([0.0, 0.0, Z_GROUND_M])
+        d0 = np.linalg.norm(ties_world - (self.p_world + exits_body), axis=1)
+        self.winches = [Winch(float(L + off - lock_tension_n / K_N_PER_M)) for L, off in zip(d0, offsets_m)]
+        self.drones = [object()] * len(exits_body)
+        self.slip_above_n = dict(slip_above_n or {})
+        self.slipped: set[int] = set()
+        self.t = 0.0
+        self.max_tension_n = 0.0
+        self._settle()
+
+    def _tensions(self, p: np.ndarray) -> np.ndarray:
+        rest = np.array([w.paid_out_m for w in self.winches]) - self.offsets
+        stretch = np.linalg.norm(self.ties - (p + self.exits), axis=1) - rest
+        t = K_N_PER_M * np.maximum(stretch, 0.0)
+        t[list(self.slipped)] = 0.0
+        return t
+
+    def _settle(self) -> None:
+        rest = np.array([w.paid_out_m for w in self.winches]) - self.offsets
+        live = np.array([i not in self.slipped for i in range(len(self.winches))])
+
+        def energy(p: np.ndarray) -> tuple[float, np.ndarray]:
+            v = self.ties - (p + self.exits)
+            d = np.linalg.norm(v, axis=1)
+            s = np.maximum(d - rest, 0.0) * live
+            e = 0.5 * K_N_PER_M * float(s @ s) + MASS_KG * G * p[2]
+            grad = -(K_N_PER_M * s / d) @ v + np.array([0.0, 0.0, MASS_KG * G])
+            return e, grad
+
+        res = minimize(energy, self.p_world, jac=True, method="L-BFGS-B",
+                       bounds=[(None, None), (None, None), (Z_GROUND_M, None)], options={"ftol": 1e-15, "gtol": 1e-9})
+        self.p_world = res.x
+        t = self._tensions(self.p_world)
+        for i, limit in self.slip_above_n.items():
+            if t[i] > limit:
+                self.slipped.add(i)
+        t = self._tensions(self.p_world)
+        self.max_tension_n = max(self.max_tension_n, float(t.max()))
+        for w, ti in zip(self.winches, t):
+            w.tension_n = float(ti)
 
     @property
     def time_s(self) -> float:
@@ -48,36 +99,71 @@ class FakeRig:
         self.t += dt
         for w in self.winches:
             w.step(dt)
+        self._settle()
 
     def T_world_cubix(self) -> np.ndarray:
-        return np.eye(4)
-
-    def T_cubix_init(self, i: int) -> np.ndarray:
         T = np.eye(4)
-        T[0, 3] = 0.3 * i
+        T[:3, 3] = self.p_world
         return T
 
+    def T_cubix_init(self, i: int) -> np.ndarray:
+        return np.eye(4)
 
-def _runner(profiles) -> tuple[MissionRunner, FakeRig]:
-    rig = FakeRig([ScriptedWinch(p) for p in profiles])
-    r = MissionRunner(rig, detector=None, stack=load_stack_config(None), config=MissionConfig(drive_wind_m=0.5))
-    for a in r.anchors:
+    def p_cubix_exit(self, i: int) -> np.ndarray:
+        return self.exits[i].copy()
+
+
+EXITS_4 = np.array([[0.2, 0.2, 0.2], [0.2, -0.2, 0.2], [-0.2, 0.2, 0.2], [-0.2, -0.2, 0.2]])  # [m; body]
+TIES_4 = np.array([[2.0, 0.8, 1.8], [2.0, -0.8, 1.8], [-2.0, 0.8, 1.8], [-2.0, -0.8, 1.8]])  # four frames [m; world]
+
+
+def _runner(rig: QuasiStaticCubix, tie_error_m: float = 0.03, seed: int = 0) -> MissionRunner:
+    stack = load_stack_config(None)
+    r = MissionRunner(rig, detector=None, stack=stack, config=MissionConfig(control_rate_hz=10.0))
+    rng = np.random.default_rng(seed)
+    for a, tie in zip(r.anchors, rig.ties):
         a.state = "locked"
-    return r, rig
+        a.p_world_tie = tie + rng.normal(0.0, tie_error_m, 3)  # the stack knows its ties only roughly
+    return r
 
 
-def test_drive_winds_every_locked_wire_and_holds() -> None:
-    r, rig = _runner([lambda wound: 20.0 + 40.0 * wound] * 2)  # CubiX hangs on both: tension grows
+def test_four_wires_lift_cubix_and_move_it_in_every_direction() -> None:
+    rig = QuasiStaticCubix(EXITS_4, TIES_4, offsets_m=np.array([0.45, 0.5, 0.55, 0.4]))
+    r = _runner(rig)
+    truth: dict[str, np.ndarray] = {}
+    r.progress = lambda m: truth.__setitem__(m.split("drive ", 1)[-1], rig.p_world.copy()) if "drive" in m else None
     r.drive()
-    for w in rig.winches:
-        assert w.held and abs((w.start_m - w.paid_out_m) - 0.5) < 1e-6
+    log = {m["move"]: m for m in r.drive_log}
+    assert [m["move"] for m in r.drive_log][:3] == ["lift", "up", "up return"]
+    assert len(r.drive_log) == 13
+    p_lifted = truth["up"]  # the truth when the move after the lift began
+    assert p_lifted[2] - Z_GROUND_M == pytest.approx(0.3, abs=0.03)  # lifted off the ground
+    assert np.linalg.norm(p_lifted[:2]) < 0.03
+    starts = [truth[m["move"]] for m in r.drive_log[1:]] + [rig.p_world]
+    for m, p0, p1 in zip(r.drive_log[1:], starts[:-1], starts[1:]):
+        # the truth moved as commanded (within 2 cm), although the ties are 3 cm off and the wrap unknown
+        np.testing.assert_allclose(p1 - p0, m["commanded_m"], atol=0.02, err_msg=m["move"])
+    assert rig.max_tension_n <= 150.0
+    assert all(w.held for w in rig.winches)
+    assert log["forward"]["error_m"] < 0.05
 
 
-def test_a_wire_that_goes_slack_while_winding_fails_the_drive_naming_it() -> None:
-    slipping = lambda wound: 40.0 if wound < 0.2 else 0.3  # the tie lets go after 0.2 m
-    r, rig = _runner([lambda wound: 30.0, slipping])
+def test_one_wire_climbs_toward_its_tie() -> None:
+    exits = np.array([[0.2, 0.0, 0.2]])
+    ties = np.array([[0.2, 0.0, 2.4]])  # a branch above CubiX (the fake ground has no friction to drag on)
+    rig = QuasiStaticCubix(exits, ties, offsets_m=np.array([0.5]))
+    r = _runner(rig, tie_error_m=0.02)
+    r.drive()
+    d = float(np.linalg.norm(ties[0] - (rig.p_world + exits[0])))
+    assert d == pytest.approx(r.stack.drive.single_wire_approach_m, abs=0.1)
+    assert rig.p_world[2] > Z_GROUND_M + 0.5  # in the air under its tie
+    assert rig.max_tension_n <= 150.0
+
+
+def test_a_tie_that_gives_way_fails_the_drive_naming_it_and_the_winches_hold() -> None:
+    rig = QuasiStaticCubix(EXITS_4, TIES_4, offsets_m=np.full(4, 0.5), slip_above_n={2: 15.0})
+    r = _runner(rig)
     with pytest.raises(PhaseFailure) as exc:
         r.drive()
-    assert exc.value.phase == "drive" and exc.value.anchor == 1 and "slipped" in exc.value.reason
+    assert exc.value.phase == "drive" and exc.value.anchor == 2 and "slipped" in exc.value.reason
     assert all(w.held for w in rig.winches)
-    assert rig.winches[1].start_m - rig.winches[1].paid_out_m < 0.35  # stopped soon after the slip

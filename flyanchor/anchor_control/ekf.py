@@ -48,7 +48,9 @@ rows of ``h``, ``H`` and ``R`` are used: camera rows 0:3, odometry rows 3:10, or
 
 Gating (so several drones can be observed at once): the first camera detection is accepted only
 within ``c_anchor_m`` of the ``init`` frame's z axis (and not below the pad); afterwards only within
-``c_anchor_m`` of the current estimate ``p``. Among several detections a filter takes the nearest one
+the gate radius of the current estimate ``p``: ``c_anchor_m`` (the paper's gate), grown by
+``gate_growth_mps`` per second without an accepted fix up to ``gate_max_m``; a fix re-acquired
+beyond ``c_anchor_m`` widens the position and velocity covariance first, so it pulls the estimate back. Among several detections a filter takes the nearest one
 that passes its gate (:meth:`AnchorEkf.select_observation`); :func:`assign_observations` resolves
 several filters jointly with a unique assignment.
 """
@@ -107,6 +109,14 @@ class AnchorEkfConfig(BaseModel):
     c_anchor_m: float = Field(
         0.3, gt=0.0, description="Gate radius c_anchor [m]: first detection within this of the init z axis, "
         "later ones within this of the estimated position."
+    )
+    gate_growth_mps: float = Field(
+        0.1, ge=0.0, description="Once initialised, the gate radius grows by this much per second without an "
+        "accepted camera fix [m/s] (0: the paper's fixed gate), so an estimate knocked off by more than "
+        "c_anchor (a drone whipped round by its wire) re-acquires its drone instead of refusing it for ever."
+    )
+    gate_max_m: float = Field(
+        0.8, gt=0.0, description="Largest gate radius the growth reaches [m]."
     )
     init_gate_min_height_m: float = Field(
         0.0, description="Smallest height [m] along the init frame's z axis at which a first detection is "
@@ -303,6 +313,8 @@ class AnchorEkf:
         self.last_update: UpdateKind = "none"
         self.n_camera_accepted = 0
         self.n_camera_rejected = 0
+        self.n_reacquired = 0
+        self._s_since_fix = 0.0  # time since the last accepted camera fix [s]
 
     # -- read access -------------------------------------------------------------------------------
     @property
@@ -379,7 +391,7 @@ class AnchorEkf:
 
     def accepts(self, p_world: ArrayLike) -> bool:
         """Whether a camera detection (3,) [m; world] passes this filter's gate."""
-        return self.gate_distance(p_world) <= self._c_anchor
+        return self.gate_distance(p_world) <= self.gate_radius_m
 
     def select_observation(self, candidates: ArrayLike) -> int | None:
         """Index of the nearest candidate (M, 3) [m; world] that passes the gate, or None."""
@@ -391,7 +403,7 @@ class AnchorEkf:
         else:
             d = np.array([self.init_axis_distance(c) for c in cand])
         i = int(np.argmin(d))
-        return i if d[i] <= self._c_anchor else None
+        return i if d[i] <= self.gate_radius_m else None
 
     # -- prediction --------------------------------------------------------------------------------
     def process_noise(self, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -413,11 +425,21 @@ class AnchorEkf:
         F[0, 3] = F[1, 4] = F[2, 5] = dt
         return F
 
+    @property
+    def gate_radius_m(self) -> float:
+        """Current gate radius [m]: ``c_anchor_m``, after initialisation grown by ``gate_growth_mps``
+        per second since the last accepted camera fix, at most ``gate_max_m`` (never below c_anchor_m)."""
+        if not self._initialized:
+            return self._c_anchor
+        c = self.config
+        return max(self._c_anchor, min(c.gate_max_m, self._c_anchor + c.gate_growth_mps * self._s_since_fix))
+
     def predict(self, dt: float) -> None:
         """``x ← F x``, ``P ← F P Fᵀ + G Q Gᵀ`` for ``dt`` [s] ≥ 0 (no-op before initialisation)."""
         dt = check_positive("dt", dt, allow_zero=True)
         if not self._initialized or dt == 0.0:
             return
+        self._s_since_fix += dt
         x_p = self._x_p
         x_p += np.multiply(self._x_v, dt, out=self._tmp3)  # p += dt v
         # F P Fᵀ with F = I + dt·E (E copies v into p): rows then columns, in place.
@@ -476,8 +498,15 @@ class AnchorEkf:
                 dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             else:
                 dist = self.init_axis_distance(np.array(cam))
-            if dist <= self._c_anchor:
+            if dist <= self.gate_radius_m:
                 self.n_camera_accepted += 1
+                if self._initialized and dist > self._c_anchor:
+                    # re-acquired beyond the nominal gate: the estimate was off by about dist, so its
+                    # position and velocity covariance is widened to let this fix pull it back
+                    self.n_reacquired += 1
+                    self._P[IP, IP] += dist**2 * np.eye(3)
+                    self._P[IV, IV] += (dist / max(self._s_since_fix, 0.1)) ** 2 * np.eye(3)
+                self._s_since_fix = 0.0
             else:
                 self.n_camera_rejected += 1
                 cam = None
@@ -588,7 +617,7 @@ def assign_observations(filters: Sequence[AnchorEkf], candidates: ArrayLike) -> 
     for i, f in enumerate(filters):
         for j in range(m):
             d = f._gate_distance(cand[j])
-            if d <= f.config.c_anchor_m:
+            if d <= f.gate_radius_m:
                 cost[i, j] = d
     rows, cols = linear_sum_assignment(cost)
     for i, j in zip(rows, cols):

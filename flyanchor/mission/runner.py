@@ -24,13 +24,16 @@ from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import WaypointSequencer
-from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
+from flyanchor.planner.tying import (check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world,
+                                     seat_point_world)
 from flyanchor.recognition.anchor_observation import AnchorObservation
 from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchors, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
+from flyanchor.wire_drive.drive import (plan_moves, reference_along, straight_lengths_m, tension_distribution_force,
+                                        winch_speeds, with_position)
 
 
 class MissionConfig(BaseModel):
@@ -54,13 +57,13 @@ class MissionConfig(BaseModel):
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
-    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone starts sinking onto its wire (its motors then go off and it hangs on the wire) [N]")
-    lower_time_s: float = Field(1.5, ge=0.0, description="at hang_tension_n the drone first sinks onto its taut wire for this long before its motors go off [s]")
-    lower_rc: int = Field(30, ge=0, le=100, description="rc throttle (down) while sinking onto the wire [-100..100]")
+    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone stops holding its place and only hovers, so the winch reels it in over the bar [N]")
+    reel_tension_n: float = Field(25.0, gt=0.0, description="while reeling, this tension means the drone is against the bar: its motors go off and it hangs on the wire [N]")
+    odometry_only_at_bar: bool = Field(True, description="while tensioning (the drone next to its bar) fuse only the drone's odometry: the camera sees it through the bar and its own wire")
+    reel_timeout_s: float = Field(6.0, gt=0.0, description="motors off after reeling this long even below reel_tension_n [s]")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
-    drive_wind_m: float = Field(0.5, ge=0.0, description="wire wound in during the drive phase [m]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
@@ -88,7 +91,8 @@ class Anchor:
     t_tying_start: float | None = None
     t_tying_done: float | None = None
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
-    t_hang: float = 0.0  # when it began sinking onto its wire, then when its motors went off [s]
+    p_world_tie: NDArray[np.float64] | None = None  # where the standing part meets its target (first pass) [m; world]
+    t_hang: float = 0.0  # when it began being reeled in, then when its motors went off [s]
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
 
@@ -125,6 +129,9 @@ class MissionRunner:
         """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
         self.rig.wait(self.dt)
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
+        # next to its bar the camera sees the drone through the bar and its own wire (biased fixes):
+        # a drone being tensioned keeps to its odometry
+        seen = [a for a in flying if a.state not in ("tension", "reeling") or not self.config.odometry_only_at_bar]
         frame = self.rig.camera.read()
         cands = np.zeros((0, 3))
         if frame is not None and flying:
@@ -137,7 +144,9 @@ class MissionRunner:
                                                known, self.config.anchor_mask_margin_m)
                 obs = recognise_anchors(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for o in obs if isinstance(o, AnchorObservation)]).reshape(-1, 3)
-        assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
+        assigned_seen = assign_observations([a.ekf for a in seen], cands) if len(cands) else [None] * len(seen)
+        by_anchor = {a.index: j for a, j in zip(seen, assigned_seen)}
+        assigned = [by_anchor.get(a.index) for a in flying]
         for a, j in zip(flying, assigned):
             if a.ekf.initialized:
                 a.ekf.predict(self.dt)
@@ -164,8 +173,8 @@ class MissionRunner:
             p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
             if a.sequencer.done and a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
-        elif a.state == "lowering":
-            link.send_rc(0, 0, -self.config.lower_rc, 0)  # sink slowly onto the taut wire
+        elif a.state == "reeling":
+            link.send_rc(0, 0, 0, 0)  # hover without holding a place: the wire reels the drone in to the bar
             return
         elif a.state == "tension" and a.p_hold_world is not None:
             p_ref = a.p_hold_world  # hold where the tying flight ended while the slack is wound in
@@ -241,6 +250,8 @@ class MissionRunner:
             if not budget.ok:
                 raise PhaseFailure("plan", a.index, f"target {t.id} out of wire reach: {budget.message}")
             a.target_id, a.path_world = t.id, path
+            y_first = path_world_to_target(t.T_world_target, path[1:2])[0, 1]  # the first pass's y [m; target]
+            a.p_world_tie = (t.T_world_target @ np.array([0.0, y_first, 0.0, 1.0]))[:3]
             a.sequencer = WaypointSequencer(path, self.stack.sequencer.reach_radius_m, self.stack.sequencer.max_reach_speed_mps)
             self._wire_need = getattr(self, "_wire_need", {})
             self._wire_need[a.index] = min(max_wire, budget.required_m + self.config.wire_margin_m)
@@ -298,10 +309,11 @@ class MissionRunner:
 
         self._until("tying", lambda: all(finished(a) for a in side), side)
         for a in side:
-            # tensioning: the drone holds the place where its tying flight ended (its own drift would
-            # otherwise carry it off while the slack is wound in) until the wire is taut
+            # tensioning: the drone moves in to its seat next to the bar and holds there while the
+            # slack is wound in, so its tail is slack when the wire comes taut and is reeled in
             a.state = "tension"
-            a.p_hold_world = a.ekf.p_world.copy()
+            t = est[a.target_id]
+            a.p_hold_world = seat_point_world(t.T_world_target, a.ekf.p_world, t.diameter_m, self.stack.planner)
             if a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))
@@ -311,18 +323,19 @@ class MissionRunner:
         pending = set(a.index for a in side)
 
         def locked() -> bool:
-            # a taut wire (hang_tension_n): the drone sinks onto it, motors off, and the winch keeps
-            # winding until the lock tension holds with the anchor hanging on its wrap
+            # a taut wire (hang_tension_n): the drone stops holding its place and only hovers, so the
+            # winch reels it in over the bar until the tension says it is against the bar
+            # (reel_tension_n); then motors off, and the winch winds on until the lock tension holds
+            # with the anchor hanging on its wrap
             for a in side:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
                 if a.index in pending and T >= self.config.hang_tension_n:
-                    # lower the drone onto its wire (it settles on its tail instead of dropping and
-                    # whipping round the bar), then motors off
                     pending.discard(a.index)
-                    a.state = "lowering"
+                    a.state = "reeling"
                     a.t_hang = self.rig.time_s
-                elif a.state == "lowering" and self.rig.time_s - a.t_hang >= self.config.lower_time_s:
+                elif a.state == "reeling" and (T >= self.config.reel_tension_n
+                                               or self.rig.time_s - a.t_hang >= self.config.reel_timeout_s):
                     self.rig.drones[a.index].emergency()
                     a.state = "hanging"
                     a.t_hang = self.rig.time_s
@@ -335,25 +348,62 @@ class MissionRunner:
         self._until("tension", locked, side)
 
     def drive(self) -> None:
-        """Wind every wire by ``drive_wind_m`` within the winch limits (climb / lift)."""
+        """Drive CubiX on its locked wires (:mod:`flyanchor.wire_drive.drive`): one wire — climb toward
+        its tie (cliff: up the wall; tree: into the air); several — lift, then up, down, forward, back,
+        left and right and back each time. Winch length commands from the cable kinematics with a
+        tension compliance; a wire that goes slack has lost its tie and fails the drive."""
         self._enter("drive")
         locked = [a for a in self.anchors if a.state == "locked"]
-        for a in locked:
-            w = self.rig.winches[a.index]
-            w.command_length(max(0.05, w.read().paid_out_m - self.config.drive_wind_m), 0.242)
-        t0 = self.rig.time_s
+        if not locked:
+            raise PhaseFailure("drive", None, "no locked wire to drive on")
+        cfg, wd = self.stack.drive, self.stack.wire_drive
+        exits = np.array([self.rig.p_cubix_exit(a.index) for a in locked])
+        ties = np.array([a.p_world_tie for a in locked])
+        T0 = self.rig.T_world_cubix()
+        p_from = T0[:3, 3].copy()
         slack_since: dict[int, float] = {}
+        self.drive_log: list[dict[str, Any]] = []
         try:
-            while self.rig.time_s - t0 < self.config.drive_wind_m / 0.242 + 1.0:
-                self.rig.wait(self.dt)
-                for a in locked:
-                    # a wire that goes slack while winding has lost its anchor: the tie slipped off
-                    T = self.rig.winches[a.index].read().tension_n
-                    if T >= self.config.slip_tension_n:
-                        slack_since.pop(a.index, None)
-                    elif self.rig.time_s - slack_since.setdefault(a.index, self.rig.time_s) >= self.config.slip_time_s:
-                        raise PhaseFailure("drive", a.index, f"wire {a.index} went slack while winding ({T:.1f} N for "
-                                           f"{self.config.slip_time_s:g} s): the tie slipped off its target")
+            for move in plan_moves(T0, exits, ties, cfg):
+                self._enter(f"drive {move.name}")
+                t0 = self.rig.time_s
+                duration = float(np.linalg.norm(move.p_world_goal - p_from)) / cfg.speed_mps + cfg.settle_s
+                p_start_meas = self.rig.T_world_cubix()[:3, 3].copy()
+                while self.rig.time_s - t0 < duration:
+                    self.rig.wait(self.dt)
+                    el = self.rig.time_s - t0
+                    p_ref = reference_along(p_from, move.p_world_goal, el, cfg.speed_mps)
+                    v_ref = (reference_along(p_from, move.p_world_goal, el + self.dt, cfg.speed_mps) - p_ref) / self.dt
+                    T_meas = self.rig.T_world_cubix()
+                    states = [self.rig.winches[a.index].read() for a in locked]
+                    tension = np.array([s.tension_n for s in states])
+                    # each wire's share of the weight; one wire alone cannot balance it (it drags CubiX): no compliance
+                    share = (tension_distribution_force(wd, with_position(T_meas, p_ref), exits, ties)
+                             if len(locked) > 1 else tension)
+                    v = winch_speeds(T_meas, p_ref, v_ref, exits, ties, tension, share, cfg, wd.max_speed_mps)
+                    for a, s, vi in zip(locked, states, v):
+                        # aim two periods ahead at |v|: the winch runs at that speed until the next command
+                        target = float(np.clip(s.paid_out_m + 2.0 * vi * self.dt, 0.05, wd.max_length_m))
+                        self.rig.winches[a.index].command_length(target, abs(float(vi)))
+                    for a, T in zip(locked, tension):
+                        # a wire that goes slack while CubiX hangs on it has lost its anchor: the tie slipped off
+                        if T >= self.config.slip_tension_n:
+                            slack_since.pop(a.index, None)
+                        elif self.rig.time_s - slack_since.setdefault(a.index, self.rig.time_s) >= self.config.slip_time_s:
+                            raise PhaseFailure("drive", a.index, f"wire {a.index} went slack while driving ({T:.1f} N for "
+                                               f"{self.config.slip_time_s:g} s): the tie slipped off its target")
+                p_end = self.rig.T_world_cubix()[:3, 3]
+                self.drive_log.append({"move": move.name, "t_start_s": t0, "t_end_s": self.rig.time_s,
+                                       "commanded_m": (move.p_world_goal - p_from).tolist(),
+                                       "measured_m": (p_end - p_start_meas).tolist(),
+                                       "error_m": float(np.linalg.norm(p_end - move.p_world_goal))})
+                p_from = move.p_world_goal
+            if len(locked) == 1 and self.drive_log:
+                # one wire: the climb ends when the exit has come up to its tie
+                short = float(straight_lengths_m(self.rig.T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
+                if short > cfg.climb_tolerance_m:
+                    raise PhaseFailure("drive", locked[0].index, f"CubiX stopped {short:.2f} m short of its climb "
+                                       f"(wire at {self.rig.winches[locked[0].index].read().tension_n:.0f} N)")
         finally:
             for w in self.rig.winches:
                 w.hold()
@@ -380,4 +430,4 @@ class MissionRunner:
             self.progress(f"FAILED {exc}")
         finally:
             self.rig.safe_stop()
-        return {"failure": failure, "phases": self.phase_log}
+        return {"failure": failure, "phases": self.phase_log, "drive": getattr(self, "drive_log", [])}

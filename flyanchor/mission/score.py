@@ -88,8 +88,16 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
             "time_to_tie_s": (a.t_tying_done - a.t_tying_start) if (a.t_tying_done and a.t_tying_start) else None,
         })
     cubix = np.asarray(rec.p_world_cubix) if rec.p_world_cubix else np.zeros((1, 3))
+    moves = []
+    for m in log.get("drive", []):
+        # what CubiX truly did during each drive move, against what the stack commanded
+        k0 = int(np.clip(np.searchsorted(times, m["t_start_s"]), 0, len(cubix) - 1))
+        k1 = int(np.clip(np.searchsorted(times, m["t_end_s"]), 0, len(cubix) - 1))
+        true_m = cubix[k1] - cubix[k0]
+        moves.append({"move": m["move"], "commanded_m": m["commanded_m"], "true_m": true_m.tolist(),
+                      "error_m": float(np.linalg.norm(true_m - np.asarray(m["commanded_m"])))})
     drive = {"completed": log["failure"] is None, "displacement_m": float(np.linalg.norm(cubix[-1] - cubix[0])),
              "rise_m": float(cubix[:, 2].max() - cubix[0, 2]), "max_tension_n": rec.max_tension_n,
-             "max_paid_out_m": rec.max_paid_out_m}
+             "max_paid_out_m": rec.max_paid_out_m, "moves": moves}
     return {"targets": targets, "wires": wires, "anchors": anchors, "drive": drive,
             "success": bool(log["failure"] is None and wires and all(w["tied"] for w in wires) and len(wires) == len(runner.anchors))}

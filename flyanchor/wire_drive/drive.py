@@ -1,0 +1,166 @@
+r"""Driving CubiX on its tied wires: winch length commands that move the body to a reference position.
+
+Pure numeric core (numpy in, numpy out). The wires are modelled as straight lines from their exits
+``p_body_exits`` [m; body frame] to their tie points ``p_world_ties`` [m; world] (where each leaves
+its bar). The paid-out length of a real wire also holds its wrap, tail and sag, so the controller
+never uses absolute lengths: it changes each paid-out length by the change in straight length
+between the measured pose and the reference pose,
+
+    v_i = dℓ_ref,i/dt + k_p·[(‖tie_i − exit_i(T_ref)‖ − ‖tie_i − exit_i(T_meas)‖) + c·(t_i − t_des,i)]
+
+(winch speed: the reference's feed-forward plus a position feedback through the cable kinematics,
+limited to the winches' speed), with a tension
+compliance ``c`` [m/N]: a wire pulling more than its share ``t_des`` (the tension distribution for
+the reference pose, :func:`flyanchor.wire_drive.statics.tension_distribution`) pays out a little,
+one pulling less winds in. Without it, four wires whose tie points are known only to a few
+centimetres pull the body against each other — in the simulator the wires wound by equal lengths
+reached 167 N and two ties slipped off. A wire above ``tension_limit_n`` is never wound further.
+
+With a single wire (cliff, tree) only the exit–tie distance is controlled; the reference then
+moves the exit straight toward the tie and the body goes wherever the wire takes it (up a wall,
+into the air under a branch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from flyanchor.frames import transform_points
+from flyanchor.validate import check_points, check_transform, check_vector
+from flyanchor.wire_drive.statics import WireDriveConfig, gravity_wrench, solve_tensions, structure_matrix
+
+
+class DriveConfig(BaseModel):
+    """The drive controller. SI units."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    speed_mps: float = Field(0.06, gt=0.0, le=0.242, description="Speed of the body's reference position along a move [m/s] (the winches wind at ≤ 0.242 m/s).")
+    gain_per_s: float = Field(1.5, gt=0.0, le=20.0, description="Feedback gain from length error to winch speed [1/s].")
+    compliance_m_per_n: float = Field(0.001, ge=0.0, le=0.1, description="Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).")
+    max_compliance_m: float = Field(0.15, ge=0.0, le=1.0, description="Largest length correction the compliance may make [m].")
+    tension_limit_n: float = Field(150.0, gt=0.0, description="A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).")
+    settle_s: float = Field(2.0, ge=0.0, description="Time the reference stays at the end of a move before the next [s].")
+    single_wire_approach_m: float = Field(0.6, gt=0.0, description="With one wire: the climb brings the exit this far from the tie point (straight line) [m].")
+    climb_tolerance_m: float = Field(0.15, gt=0.0, description="With one wire: the climb has failed when the exit ends farther than this beyond single_wire_approach_m [m].")
+    lift_m: float = Field(0.3, ge=0.0, le=2.0, description="With several wires: first lift the body this high above where it stands [m].")
+    step_m: float = Field(0.1, ge=0.0, le=1.0, description="With several wires: then move this far up, down, forward, back, left and right of the lifted pose and back [m].")
+
+
+@dataclass(frozen=True)
+class Move:
+    """One straight move of the body's reference position: ``name``, end point ``p_world_goal`` (3,) [m; world]."""
+
+    name: str
+    p_world_goal: NDArray[np.float64]
+
+
+def _exits_world(T_world_body: NDArray[np.float64], p_body_exits: NDArray[np.float64]) -> NDArray[np.float64]:
+    return transform_points(T_world_body, p_body_exits)
+
+
+def straight_lengths_m(T_world_body: ArrayLike, p_body_exits: ArrayLike, p_world_ties: ArrayLike) -> NDArray[np.float64]:
+    """Straight exit → tie distances (m,) [m] for the body at ``T_world_body`` (4, 4); exits (m, 3)
+    [m; body], ties (m, 3) [m; world]."""
+    T = check_transform("T_world_body", T_world_body)
+    ex = check_points("p_body_exits", p_body_exits)
+    ti = check_points("p_world_ties", p_world_ties)
+    if ex.shape != ti.shape:
+        raise ValueError(f"p_body_exits and p_world_ties must have the same shape, got {ex.shape} and {ti.shape}")
+    return np.linalg.norm(ti - _exits_world(T, ex), axis=1)
+
+
+def with_position(T_world_body: ArrayLike, p_world: ArrayLike) -> NDArray[np.float64]:
+    """``T_world_body`` (4, 4) with its translation replaced by ``p_world`` (3,) [m; world]."""
+    T = check_transform("T_world_body", T_world_body).copy()
+    T[:3, 3] = check_vector("p_world", p_world, 3)
+    return T
+
+
+def plan_moves(T_world_body_start: ArrayLike, p_body_exits: ArrayLike, p_world_ties: ArrayLike,
+               config: DriveConfig) -> list[Move]:
+    """The drive's moves of the body's reference position [m; world].
+
+    One wire: a single move 'climb' that brings the exit straight toward the tie until
+    ``single_wire_approach_m`` from it. Several wires: 'lift' by ``lift_m``, then up, down, forward
+    (+x world), back, left (+y), right by ``step_m``, each followed by the return to the lifted point.
+    """
+    T0 = check_transform("T_world_body_start", T_world_body_start)
+    ex = check_points("p_body_exits", p_body_exits)
+    ti = check_points("p_world_ties", p_world_ties)
+    p0 = T0[:3, 3]
+    if len(ex) == 1:
+        e = _exits_world(T0, ex)[0]
+        d = ti[0] - e
+        L = float(np.linalg.norm(d))
+        if L <= config.single_wire_approach_m:
+            return []
+        return [Move("climb", p0 + d / L * (L - config.single_wire_approach_m))]
+    lifted = p0 + np.array([0.0, 0.0, config.lift_m])
+    moves = [Move("lift", lifted)]
+    for name, axis in (("up", (0, 0, 1)), ("down", (0, 0, -1)), ("forward", (1, 0, 0)), ("back", (-1, 0, 0)),
+                       ("left", (0, 1, 0)), ("right", (0, -1, 0))):
+        if config.step_m > 0.0:
+            moves.append(Move(name, lifted + config.step_m * np.asarray(axis, float)))
+            moves.append(Move(f"{name} return", lifted.copy()))
+    return moves
+
+
+def reference_along(p_world_from: ArrayLike, p_world_to: ArrayLike, elapsed_s: float, speed_mps: float) -> NDArray[np.float64]:
+    """Reference position (3,) [m; world] ``elapsed_s`` [s] into a straight move at ``speed_mps`` [m/s]."""
+    a = check_vector("p_world_from", p_world_from, 3)
+    b = check_vector("p_world_to", p_world_to, 3)
+    d = b - a
+    L = float(np.linalg.norm(d))
+    if L == 0.0:
+        return b.copy()
+    return a + d * min(1.0, max(0.0, elapsed_s) * speed_mps / L)
+
+
+def winch_speeds(T_world_body_meas: ArrayLike, p_world_ref: ArrayLike, v_world_ref: ArrayLike,
+                 p_body_exits: ArrayLike, p_world_ties: ArrayLike, tension_n: ArrayLike,
+                 tension_share_n: ArrayLike, config: DriveConfig, max_speed_mps: float) -> NDArray[np.float64]:
+    """Signed winch speeds (m,) [m/s] (+ pays out, − winds in) for a measured body pose (4, 4), the
+    reference position (3,) [m; world] and its velocity (3,) [m/s; world], exits (m, 3) [m; body],
+    ties (m, 3) [m; world], measured tensions (m,) [N] and each wire's share of the load (m,) [N]:
+
+        v_i = dℓ_ref,i/dt + k_p·[(ℓ_ref,i − ℓ_meas,i) + c·(t_i − t_share,i)]
+
+    clipped to ±``max_speed_mps``; a wire at or above ``tension_limit_n`` is never wound in.
+    """
+    T = check_transform("T_world_body_meas", T_world_body_meas)
+    t = np.asarray(tension_n, dtype=np.float64)
+    share = np.asarray(tension_share_n, dtype=np.float64)
+    m = len(check_points("p_body_exits", p_body_exits))
+    for name, v in (("tension_n", t), ("tension_share_n", share)):
+        if v.shape != (m,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} must be {m} finite values, got {v!r}")
+    p_ref = check_vector("p_world_ref", p_world_ref, 3)
+    v_ref = check_vector("v_world_ref", v_world_ref, 3)
+    T_ref = with_position(T, p_ref)
+    l_meas = straight_lengths_m(T, p_body_exits, p_world_ties)
+    l_ref = straight_lengths_m(T_ref, p_body_exits, p_world_ties)
+    u = check_points("p_world_ties", p_world_ties) - transform_points(T_ref, check_points("p_body_exits", p_body_exits))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    feed_forward = -(u @ v_ref)  # moving toward a tie shortens its wire
+    comp = np.clip(config.compliance_m_per_n * (t - share), -config.max_compliance_m, config.max_compliance_m)
+    v = feed_forward + config.gain_per_s * ((l_ref - l_meas) + comp)
+    v = np.clip(v, -max_speed_mps, max_speed_mps)
+    over = t >= config.tension_limit_n
+    v[over] = np.maximum(v[over], 0.0)  # never wind a wire that is over its limit
+    return v
+
+
+def tension_distribution_force(config: WireDriveConfig, T_world_body: ArrayLike, p_body_exits: ArrayLike,
+                               p_world_ties: ArrayLike) -> NDArray[np.float64]:
+    """Each wire's share of CubiX's weight (m,) [N] at ``T_world_body`` (4, 4): the least-norm tensions
+    within [t_min, t_max] that balance gravity's force (torques are left to the body's attitude),
+    the best bounded attempt where that is infeasible (e.g. a single wire)."""
+    A = structure_matrix(T_world_body, p_body_exits, p_world_ties, config.p_body_com)
+    res = solve_tensions(A, -gravity_wrench(config.mass_kg, config.gravity_mps2), config.t_min_n, config.t_max_n,
+                         mode="force_only")
+    return res.tensions_n
