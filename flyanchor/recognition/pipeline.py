@@ -5,6 +5,22 @@
 (shrunk box → cloud → voxel grid → Euclidean clustering → nearest cluster). The detector is not
 part of this module (see :class:`.detection.Detector`). Every box yields exactly one result, in
 order: an observation or a :class:`.target_frame.Rejected` carrying the reason.
+
+**Which cluster of a target box** (``RecognitionConfig.cluster_selection``). The paper takes the
+cluster nearest to the camera. That fails whenever something nearer than the bar intrudes into its
+box without being in front of it: the cliff face just below a bar seen from below, a crossing limb
+in a tree, a small clump at the box edge (measured with ``scripts/scan_bench.py``: a converged
+"bar" 0.56 m off the real one, target limbs rejected as "too few points" or replaced by a piece of
+their neighbour). A detector's box is the bounding box of its object, so the object's cluster spans
+the (shrunk) box along its long side, up to occlusion gaps, while an intruder spans only part of
+it. ``"coverage"`` (default) therefore fits a target frame to each of the nearest
+``max_candidate_clusters`` clusters and keeps those that pass the cylinder checks (points, dominant
+axis, tilt, ``min_diameter_m`` ≤ diameter ≤ ``max_diameter_m``, and a depth profile across the axis
+curved like a cylinder rather than straight like a strip of a wall: ``max_cylinder_line_rms_ratio``).
+It measures each one's *coverage* = pixel extent along the box's long side / that side of the
+shrunk box [-] and takes the nearest of those within ``coverage_tolerance`` of the best coverage (so
+a bar still wins over a wall that spans the box behind it); a box whose best coverage is below
+``min_box_coverage`` is rejected (nothing in it looks like the boxed object). ``"nearest"`` is the paper's rule (with the same plausibility checks).
 """
 
 from __future__ import annotations
@@ -47,6 +63,13 @@ class RecognitionConfig(BaseModel):
     min_anchor_points: int = Field(10, ge=1, description="fewest raw points in an anchor cluster [points]")
     border_margin_px: int | None = Field(2, ge=0, description="target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)")
     anchor_surface_offset_m: float = Field(0.03, ge=0.0, allow_inf_nan=False, description="shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre")
+    cluster_selection: Literal["nearest", "coverage"] = Field("coverage", description="which cluster of a target box is the target: 'nearest' = nearest to the camera (paper); 'coverage' = the nearest of the plausible cylinders that span the box about as well as the best one (see min_box_coverage, coverage_tolerance)")
+    max_candidate_clusters: int = Field(6, ge=1, le=64, description="'coverage' selection: clusters of a target box tried, nearest first [clusters]")
+    min_box_coverage: float = Field(0.35, ge=0.0, le=1.0, description="'coverage' selection: a target cluster must span at least this fraction of the shrunk box's long side (its pixel extent along it) [-]; a box where no plausible cluster does is rejected")
+    coverage_tolerance: float = Field(0.15, ge=0.0, le=1.0, description="'coverage' selection: clusters whose coverage is within this of the best plausible one compete, the nearest wins [-]")
+    min_diameter_m: float = Field(0.008, gt=0.0, allow_inf_nan=False, description="recognised target cylinders thinner than this are rejected [m]")
+    max_diameter_m: float = Field(0.25, gt=0.0, allow_inf_nan=False, description="recognised target cylinders thicker than this are rejected [m] (a strip of a wall or the ground seen across a box)")
+    max_cylinder_line_rms_ratio: float | None = Field(1.5, ge=1.0, allow_inf_nan=False, description="a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; measured on D455-noise renders: real bars and branches <= 1.3, wall / ground strips >= 2.1; null = no check")
 
     @model_validator(mode="after")
     def _check_bounds(self) -> "RecognitionConfig":
@@ -54,6 +77,8 @@ class RecognitionConfig(BaseModel):
             raise ValueError(f"max_range_m must exceed min_range_m={self.min_range_m}, got {self.max_range_m}")
         if self.max_cluster_points < self.min_cluster_points:
             raise ValueError(f"max_cluster_points must be >= min_cluster_points={self.min_cluster_points}, got {self.max_cluster_points}")
+        if self.max_diameter_m <= self.min_diameter_m:
+            raise ValueError(f"max_diameter_m must exceed min_diameter_m={self.min_diameter_m}, got {self.max_diameter_m}")
         return self
 
 
@@ -100,13 +125,13 @@ def target_shrink(box_xyxy: Sequence[float], cfg: RecognitionConfig) -> tuple[fl
 def _start_segment(arr: NDArray, intrinsics: CameraIntrinsics, dets: list[Detection], T: NDArray[np.float64],
                    shrinks: list[float | tuple[float, float]], cfg: RecognitionConfig, scale: float | None,
                    executor: Executor | None = None, offload_whole: bool = False,
-                   split: bool = True) -> Callable[[], list[BoxSegment]]:
+                   split: bool = True, n_candidates: int = 1) -> Callable[[], list[BoxSegment]]:
     return start_segment_boxes(
         arr, intrinsics, [np.asarray(d.box_xyxy) for d in dets], T, shrink_ratios=shrinks,
         voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
         min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
         min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, depth_scale=scale, nearest_mode=cfg.nearest_mode,
-        executor=executor, offload_whole=offload_whole, split=split,
+        executor=executor, offload_whole=offload_whole, split=split, n_candidates=n_candidates,
     )
 
 
@@ -140,8 +165,9 @@ def _start_targets(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, int
     ``executor``), the rest in the returned ``finish()``."""
     arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
     dets = _as_detections(boxes, labels, "target")
+    n_candidates = config.max_candidate_clusters if config.cluster_selection == "coverage" else 1
     finish_segments = _start_segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets],
-                                     config, scale, executor, offload_whole, split)
+                                     config, scale, executor, offload_whole, split, n_candidates)
     return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config)
 
 
@@ -159,17 +185,84 @@ def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsic
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
             continue
-        pts = seg.points_world
-        z_mean = float(np.mean((pts - p_camera) @ T[:3, 2])) if pts.shape[0] else 1.0
-        # Config fields are validated by pydantic and the points are finite: skip re-validation per box.
-        out.append(
-            _estimate_target_frame(
-                pts, p_camera, det.label, config.min_target_points, float(config.max_axis_tilt_deg),
-                float(config.min_eigen_ratio), intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
-                config.use_circle_fit, UP_WORLD_UNIT,
-            )
-        )
+        if config.cluster_selection == "nearest":
+            out.append(_plausible_frame(seg.points_world, det.label, intrinsics, T, config))
+        else:
+            out.append(_select_by_coverage(seg, det, intrinsics, T, config))
     return out
+
+
+def _plausible_frame(pts: NDArray[np.float64], label: str, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
+                     config: RecognitionConfig) -> TargetObservation | Rejected:
+    """Target frame of one cluster (N, 3) [m; world] seen by the camera at ``T`` (4, 4) [world], or why it
+    is not a plausible target (the checks of :func:`.target_frame.estimate_target_frame` + the diameter range)."""
+    p_camera = T[:3, 3]
+    z_mean = float(np.mean((pts - p_camera) @ T[:3, 2])) if pts.shape[0] else 1.0
+    # Config fields are validated by pydantic and the points are finite: skip re-validation per box.
+    ob = _estimate_target_frame(
+        pts, p_camera, label, config.min_target_points, float(config.max_axis_tilt_deg),
+        float(config.min_eigen_ratio), intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
+        config.use_circle_fit, UP_WORLD_UNIT,
+    )
+    if isinstance(ob, Rejected):
+        return ob
+    if not config.min_diameter_m <= ob.diameter_m <= config.max_diameter_m:
+        return Rejected(f"diameter {ob.diameter_m:.4f} m outside [min_diameter_m={config.min_diameter_m}, "
+                        f"max_diameter_m={config.max_diameter_m}]", label, ob.n_points)
+    ratio = config.max_cylinder_line_rms_ratio
+    if ratio is not None and ob.cylinder_rms_m > ratio * ob.line_rms_m:
+        return Rejected(f"not a cylinder: depth residual about the cylinder {ob.cylinder_rms_m * 1e3:.1f} mm > "
+                        f"max_cylinder_line_rms_ratio={ratio} x {ob.line_rms_m * 1e3:.1f} mm about a plane strip",
+                        label, ob.n_points)
+    return ob
+
+
+def box_coverage(points_world: NDArray[np.float64], window: tuple[int, int, int, int], along_u: bool,
+                 intrinsics: CameraIntrinsics, T_world_camera: NDArray[np.float64]) -> float:
+    """Fraction [-] of the pixel window ``window`` = (u0, v0, u1, v1) [px] that the points (N, 3) [m; world],
+    projected into the camera at ``T_world_camera`` (4, 4), span along u (``along_u``) or v:
+    (max − min + 1 px) / window side, at most 1.
+
+    Measured along the detection box's long side (the side :func:`target_shrink` shrinks): an object
+    crossing its bounding box spans that side of the shrunk window whole, even diagonally; something
+    that only intrudes into the box does not.
+    """
+    if points_world.shape[0] == 0:
+        return 0.0
+    u0, v0, u1, v1 = window
+    p_cam = (points_world - T_world_camera[:3, 3]) @ T_world_camera[:3, :3]
+    if along_u:
+        c, side = intrinsics.fx * p_cam[:, 0] / p_cam[:, 2], u1 - u0
+    else:
+        c, side = intrinsics.fy * p_cam[:, 1] / p_cam[:, 2], v1 - v0
+    return min(1.0, (float(c.max() - c.min()) + 1.0) / float(side))
+
+
+def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
+                        config: RecognitionConfig) -> TargetObservation | Rejected:
+    """The ``"coverage"`` rule of the module docstring over ``seg.candidates`` (nearest first)."""
+    label = det.label
+    x1, y1, x2, y2 = det.box_xyxy
+    along_u = (x2 - x1) >= (y2 - y1)
+    plausible: list[tuple[float, TargetObservation]] = []
+    first_reason: Rejected | None = None
+    for pts in seg.candidates:
+        ob = _plausible_frame(pts, label, intrinsics, T, config)
+        if isinstance(ob, Rejected):
+            first_reason = first_reason or ob
+            continue
+        plausible.append((box_coverage(pts, seg.window, along_u, intrinsics, T), ob))
+    if not plausible:
+        assert first_reason is not None  # segments without a reason have at least one candidate
+        if len(seg.candidates) > 1:
+            return Rejected(f"none of the {len(seg.candidates)} nearest clusters is a plausible target; nearest: "
+                            f"{first_reason.reason}", label, first_reason.n_points)
+        return first_reason
+    best = max(c for c, _ in plausible)
+    if best < config.min_box_coverage:
+        return Rejected(f"no plausible cluster spans the box: best coverage {best:.2f} < min_box_coverage="
+                        f"{config.min_box_coverage}", label, plausible[0][1].n_points)
+    return next(ob for c, ob in plausible if c >= best - config.coverage_tolerance)
 
 
 def recognise_anchors(

@@ -3,6 +3,11 @@
 Clustering runs on the voxel centroids (fast, density-independent, as in the paper); the selected
 cluster is then mapped back to the **raw** back-projected points of its voxels, so that the geometry
 (centroid, PCA, radius) is estimated from pixel-uniform samples rather than voxel centroids.
+
+With ``n_candidates > 1`` every box also keeps the raw points of its next-nearest clusters
+(:attr:`BoxSegment.candidates`, nearest first), so that a caller can pick another cluster than the
+nearest one (the target recogniser picks the cluster that spans the box, see
+:func:`flyanchor.recognition.pipeline.recognise_targets`).
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ MIN_VOXELS_TO_SPLIT = 1000
 class BoxSegment:
     """Result of :func:`segment_box`: ``points_world`` (N, 3) [m; world] raw points of the nearest
     cluster (empty if none), ``n_box_points`` valid points in the shrunk box, ``n_voxels`` occupied
-    voxels, ``n_clusters`` kept clusters, ``window`` the pixel slice used, ``reason`` why empty ('' if not)."""
+    voxels, ``n_clusters`` kept clusters, ``window`` the pixel slice used, ``reason`` why empty ('' if not).
+    ``candidates``: raw points (N_k, 3) [m; world] of up to ``n_candidates`` kept clusters of the box,
+    nearest first (``candidates[0]`` is ``points_world``), with their centroid distances to the camera
+    ``candidate_distances_m`` [m]; empty when there is no cluster."""
 
     points_world: NDArray[np.float64]
     n_box_points: int
@@ -39,6 +47,8 @@ class BoxSegment:
     n_clusters: int
     window: PixelWindow
     reason: str = ""
+    candidates: tuple[NDArray[np.float64], ...] = ()
+    candidate_distances_m: tuple[float, ...] = ()
 
 
 def segment_boxes(
@@ -57,6 +67,7 @@ def segment_boxes(
     depth_scale: float | None = None,
     nearest_mode: str = "centroid",
     executor: Executor | None = None,
+    n_candidates: int = 1,
 ) -> list[BoxSegment]:
     """Run the chain for several boxes at once (arguments already validated by the caller).
 
@@ -76,13 +87,14 @@ def segment_boxes(
     (smallest-index roots) do not depend on the edge order, so the results are identical to the
     single-threaded path. Without an executor everything runs in the calling thread.
     :func:`start_segment_boxes` is the same in two steps, so a caller can do other work while the
-    executor builds the tree.
+    executor builds the tree. ``n_candidates`` (≥ 1): kept clusters per box returned in
+    :attr:`BoxSegment.candidates` (nearest first).
     """
     return start_segment_boxes(
         depth, intrinsics, boxes_xyxy, T_world_camera, shrink_ratios=shrink_ratios, voxel_size_m=voxel_size_m,
         cluster_tolerance_m=cluster_tolerance_m, min_cluster_points=min_cluster_points,
         max_cluster_points=max_cluster_points, min_range_m=min_range_m, max_range_m=max_range_m,
-        depth_scale=depth_scale, nearest_mode=nearest_mode, executor=executor)()
+        depth_scale=depth_scale, nearest_mode=nearest_mode, executor=executor, n_candidates=n_candidates)()
 
 
 def start_segment_boxes(
@@ -103,6 +115,7 @@ def start_segment_boxes(
     executor: Executor | None = None,
     offload_whole: bool = False,
     split: bool = True,
+    n_candidates: int = 1,
 ) -> Callable[[], list[BoxSegment]]:
     """First step of :func:`segment_boxes`: cloud + voxel grid now, k-d tree work (part of it) handed to
     ``executor``; returns ``finish()`` → the list of :class:`BoxSegment` (call it once, in this thread).
@@ -136,7 +149,7 @@ def start_segment_boxes(
         i, j = pairs()
         labels, n_clusters = labels_from_pairs(voxels.shape[0], i, j, min_cluster_points, max_cluster_points)
         return _select(points_world, voxels, inverse, labels, n_clusters, box_of_voxel, n_vox_per_box, counts,
-                       windows, t, separation, nearest_mode, min_cluster_points, max_cluster_points)
+                       windows, t, separation, nearest_mode, min_cluster_points, max_cluster_points, n_candidates)
 
     return finish
 
@@ -144,8 +157,10 @@ def start_segment_boxes(
 def _select(points_world: NDArray[np.float64], voxels: NDArray[np.float64], inverse: NDArray[np.intp],
             labels: NDArray[np.intp], n_clusters: int, box_of_voxel: NDArray[np.intp], n_vox_per_box: NDArray[np.intp],
             counts: NDArray[np.intp], windows: list[PixelWindow], t: NDArray[np.float64], separation: float,
-            nearest_mode: str, min_cluster_points: int, max_cluster_points: int) -> list[BoxSegment]:
-    """Nearest kept cluster per box → its raw points (last step of :func:`start_segment_boxes`)."""
+            nearest_mode: str, min_cluster_points: int, max_cluster_points: int,
+            n_candidates: int = 1) -> list[BoxSegment]:
+    """Nearest kept cluster per box → its raw points, plus those of the next ``n_candidates - 1``
+    nearest (last step of :func:`start_segment_boxes`)."""
     m = len(windows)
     empty = np.empty((0, 3))
     kept = labels >= 0
@@ -160,6 +175,8 @@ def _select(points_world: NDArray[np.float64], voxels: NDArray[np.float64], inve
         dist = np.full(n_clusters, np.inf)
         np.minimum.at(dist, labels[kept], np.linalg.norm(voxels[kept] - t, axis=1))
     point_labels = labels[inverse]
+    # Each box's raw points are one contiguous run (clouds are concatenated in box order).
+    starts = np.concatenate([[0], np.cumsum(counts)])
     out: list[BoxSegment] = []
     for k in range(m):
         if counts[k] == 0:
@@ -171,9 +188,12 @@ def _select(points_world: NDArray[np.float64], voxels: NDArray[np.float64], inve
                                   f"no cluster of {min_cluster_points}..{max_cluster_points} voxels "
                                   f"among {int(n_vox_per_box[k])}"))
             continue
-        best = int(mine[np.argmin(dist[mine])])
-        out.append(BoxSegment(points_world[point_labels == best], int(counts[k]), int(n_vox_per_box[k]),
-                              int(mine.size), windows[k]))
+        lo, hi = int(starts[k]), int(starts[k + 1])
+        own_points, own_labels = points_world[lo:hi], point_labels[lo:hi]
+        ranked = mine[np.argsort(dist[mine], kind="stable")][:max(1, n_candidates)]
+        cands = tuple(own_points[own_labels == c] for c in ranked)
+        out.append(BoxSegment(cands[0], int(counts[k]), int(n_vox_per_box[k]), int(mine.size), windows[k],
+                              candidates=cands, candidate_distances_m=tuple(float(dist[c]) for c in ranked)))
     return out
 
 

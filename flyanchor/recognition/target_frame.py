@@ -60,6 +60,11 @@ class TargetObservation:
     * ``n_points``: points in the selected cluster; ``label``: detector class.
     * ``surface_centroid_world`` (3,) [m; world]: raw centroid of the visible surface (the paper's origin).
     * ``radius_method``: "circle" (Kåsa fit accepted) or "silhouette".
+    * ``cylinder_rms_m`` [m]: RMS depth residual of the points about the fitted cylinder (silhouette
+      model: each point ``sqrt(r² − s²)`` in front of the axis); ``line_rms_m`` [m]: the same about the
+      best straight depth profile ``d = a + b·s`` across the bar (what a strip of a plane gives). A
+      real cylinder has ``cylinder_rms_m`` ≲ ``line_rms_m``; a planar strip (a wall or the ground
+      seen across a box) has ``cylinder_rms_m`` ≫ ``line_rms_m`` once its bulge exceeds the depth noise.
     """
 
     p_world: NDArray[np.float64]
@@ -71,6 +76,8 @@ class TargetObservation:
     label: str = ""
     surface_centroid_world: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     radius_method: str = "silhouette"
+    cylinder_rms_m: float = 0.0
+    line_rms_m: float = 0.0
 
 
 def target_axes(
@@ -190,7 +197,14 @@ def _estimate_target_frame(
     r_sil = 0.5 * math.sqrt(12.0 * float(s @ s) / n + footprint * footprint)  # mean(s) = 0
     s_mid = 0.5 * (float(s.min()) + float(s.max()))
     sc = s - s_mid
-    depth_axis = float(np.mean(d + np.sqrt(np.maximum(r_sil * r_sil - sc * sc, 0.0))))
+    bulge = np.sqrt(np.maximum(r_sil * r_sil - sc * sc, 0.0))
+    depth_axis = float(np.mean(d + bulge))
+    cylinder_rms = float(np.sqrt(np.mean((d + bulge - depth_axis) ** 2)))
+    # Straight depth profile d = a + b·s (least squares; mean(s) = 0): a planar strip across the bar.
+    d0 = d - float(d.mean())
+    ss = float(s @ s)
+    line_res = d0 - (float(s @ d0) / ss) * s if ss > 0.0 else d0
+    line_rms = float(np.sqrt(np.mean(line_res**2)))
     centre2 = np.array([-s_mid * v2[1] + depth_axis * v2[0], s_mid * v2[0] + depth_axis * v2[1]])
     radius, method = r_sil, "silhouette"
 
@@ -216,4 +230,6 @@ def _estimate_target_frame(
         label=label,
         surface_centroid_world=centroid,
         radius_method=method,
+        cylinder_rms_m=cylinder_rms,
+        line_rms_m=line_rms,
     )
