@@ -210,3 +210,62 @@ def test_axis_association_merges_a_fragment_of_a_long_bar_and_point_mode_does_no
     point.observe(whole)
     point.observe(fragment)
     assert len(point) == 2
+
+
+def _limb_rotation(direction: np.ndarray) -> Rotation:
+    """Target frame with y along ``direction`` (3,) [world] and z in the vertical plane containing it."""
+    y = direction / np.linalg.norm(direction)
+    z = np.array([0.0, 0.0, 1.0]) - y[2] * y
+    z /= np.linalg.norm(z)
+    return Rotation.from_matrix(np.column_stack([np.cross(y, z), y, z]))
+
+
+def test_axis_gate_keeps_two_limbs_meeting_at_a_trunk_apart() -> None:
+    """The tree scene's target limb and the limb below it (36° apart, visible parts within 0.3 m of each
+    other's axis near the trunk), observed alternately as in one scan frame after another."""
+    rng = np.random.default_rng(3)
+    d_target, d_lower = np.array([-0.829, 0.543, 0.133]), np.array([-0.834, 0.090, 0.544])
+    p_target, p_lower = np.array([1.88, 0.77, 1.93]), np.array([2.16, 0.37, 1.73])
+    R_target, R_lower = _limb_rotation(d_target), _limb_rotation(d_lower)
+    angle = math.degrees(math.acos(float(d_target @ d_lower) / np.linalg.norm(d_target) / np.linalg.norm(d_lower)))
+    assert 30.0 < angle < 40.0
+
+    def scan(mgr: TargetsManager) -> None:
+        for _ in range(10):
+            for p, R in ((p_target, R_target), (p_lower, R_lower)):
+                mgr.observe(_noisy_obs(rng, p, R, sigma_p=0.01, sigma_r=0.02, label="branch"))
+            mgr.predict(0.1)
+
+    merged = TargetsManager(TargetsConfig(c_axis_deg=None, c_target_m=0.5))
+    scan(merged)
+    assert len(merged) == 1  # without the gate: one filter between both limbs
+    (t,) = merged.targets
+    assert min(np.linalg.norm(t.p_world - p_target), np.linalg.norm(t.p_world - p_lower)) > 0.1
+    gated = TargetsManager(TargetsConfig(c_target_m=0.5))  # c_axis_deg = 20 by default
+    scan(gated)
+    assert len(gated) == 2
+    for t, p, R in zip(gated.targets, (p_target, p_lower), (R_target, R_lower)):
+        assert t.converged and t.n_obs == 10
+        assert np.linalg.norm(t.p_world - p) < 0.015
+        y_est = Rotation.from_quat(t.q_world_xyzw).apply([0.0, 1.0, 0.0])
+        assert math.degrees(math.acos(min(1.0, abs(float(y_est @ R.apply([0.0, 1.0, 0.0])))))) < 2.0
+
+
+@pytest.mark.parametrize(("tilt_deg", "same"), [(0.0, True), (15.0, True), (25.0, False), (165.0, True)])
+def test_axis_gate_threshold_and_twin(tilt_deg: float, same: bool) -> None:
+    """Axes are lines: 165° (a twin-like flip plus 15°) is within the 20° gate, 25° is not."""
+    mgr = TargetsManager()
+    R0 = Rotation.identity()
+    mgr.observe(TargetObservation(np.array([2.0, 0.0, 1.5]), R0.as_quat(), label="bar", visible_length_m=1.0))
+    R = Rotation.from_rotvec([0.0, 0.0, math.radians(tilt_deg)])  # turns y about the vertical
+    tid = mgr.observe(TargetObservation(np.array([2.0, 0.05, 1.5]), R.as_quat(), label="bar", visible_length_m=1.0))
+    assert (tid == 0) is same
+    assert len(mgr) == (1 if same else 2)
+
+
+def test_axis_gate_validation() -> None:
+    with pytest.raises(ValidationError):
+        TargetsConfig(c_axis_deg=0.0)
+    with pytest.raises(ValidationError):
+        TargetsConfig(c_axis_deg=120.0)
+    assert TargetsConfig(c_axis_deg=None).c_axis_deg is None

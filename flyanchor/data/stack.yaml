@@ -27,6 +27,13 @@ recognition:
   min_anchor_points: 10  # fewest raw points in an anchor cluster [points]
   border_margin_px: 2  # target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)
   anchor_surface_offset_m: 0.03  # shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre
+  cluster_selection: coverage  # which cluster of a target box is the target: 'nearest' = nearest to the camera (paper); 'coverage' = the nearest of the plausible cylinders that span the box about as well as the best one (see min_box_coverage, coverage_tolerance)
+  max_candidate_clusters: 6  # 'coverage' selection: clusters of a target box tried, nearest first [clusters]
+  min_box_coverage: 0.35  # 'coverage' selection: a target cluster must span at least this fraction of the shrunk box's long side (its pixel extent along it) [-]; a box where no plausible cluster does is rejected
+  coverage_tolerance: 0.15  # 'coverage' selection: clusters whose coverage is within this of the best plausible one compete, the nearest wins [-]
+  min_diameter_m: 0.008  # recognised target cylinders thinner than this are rejected [m]
+  max_diameter_m: 0.25  # recognised target cylinders thicker than this are rejected [m] (a strip of a wall or the ground seen across a box)
+  max_cylinder_line_rms_ratio: 1.5  # a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; measured on D455-noise renders: real bars and branches <= 1.3, wall / ground strips >= 2.1; null = no check
 # targets manager (Kalman filter per target)
 targets:
   c_target_m: 0.3  # Association radius c_target [m]: an observation closer than this to a known target's position updates it, otherwise a new target is registered.
@@ -39,6 +46,7 @@ targets:
   converged_position_trace_m2: 0.001  # A target is converged when trace(P_position) [m²] is at most this ...
   converged_rotation_trace_rad2: 0.01  # ... and trace(P_rotation) [rad²] is at most this ...
   converged_min_observations: 5  # ... and it has been observed at least this many times.
+  c_axis_deg: 20.0  # Association gate on the axis [deg]: an observation whose axis (target y, as a line) is farther than this from a known target's axis does not update it; null = no gate (the paper).
   association: axis  # How c_target is measured: 'point' = distance between frame origins (the paper); 'axis' = distance to the known target's axis segment (its visible length along y), so a partly visible piece of a long bar is not registered as a new target.
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
 # tying trajectory planner
@@ -49,6 +57,7 @@ planner:
   approach_height_m: 0.15  # Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
   extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.
+  seat_clearance_m: 0.12  # Once the tying flight has ended, the drone waits this far from the bar's surface (its centre, on the side where the flight ended) while the slack is wound in, so the wire between its last turn and the anchor (the tail) is slack when the wire comes taut and is reeled in (see seat_point_target) [m].
   second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
 sequencer:
@@ -57,6 +66,8 @@ sequencer:
 # anchor EKF and gating
 anchor_ekf:
   c_anchor_m: 0.3  # Gate radius c_anchor [m]: first detection within this of the init z axis, later ones within this of the estimated position.
+  gate_growth_mps: 0.1  # Once initialised, the gate radius grows by this much per second without an accepted camera fix [m/s] (0: the paper's fixed gate), so an estimate knocked off by more than c_anchor (a drone whipped round by its wire) re-acquires its drone instead of refusing it for ever.
+  gate_max_m: 0.8  # Largest gate radius the growth reaches [m].
   init_gate_min_height_m: 0.0  # Smallest height [m] along the init frame's z axis at which a first detection is accepted (0: not below the pad).
   accel_sigma_mps2: 1.0  # σ_a [m/s²] of the white acceleration held constant over each predict step.
   theta_rw_sigma_rad_per_sqrt_s: 0.05  # Random-walk density of anchorθodom [rad/√s] (drone yaw changes).
@@ -103,3 +114,15 @@ wire_drive:
     bottom_front_right: [0.2, -0.2, -0.2]
     bottom_back_left: [-0.2, 0.2, -0.2]
     bottom_back_right: [-0.2, -0.2, -0.2]
+# driving CubiX on its tied wires (after the anchors lock)
+drive:
+  speed_mps: 0.06  # Speed of the body's reference position along a move [m/s] (the winches wind at ≤ 0.242 m/s).
+  gain_per_s: 1.5  # Feedback gain from length error to winch speed [1/s].
+  compliance_m_per_n: 0.001  # Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).
+  max_compliance_m: 0.15  # Largest length correction the compliance may make [m].
+  tension_limit_n: 150.0  # A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).
+  settle_s: 2.0  # Time the reference stays at the end of a move before the next [s].
+  single_wire_approach_m: 0.6  # With one wire: the climb brings the exit this far from the tie point (straight line) [m].
+  climb_tolerance_m: 0.15  # With one wire: the climb has failed when the exit ends farther than this beyond single_wire_approach_m [m].
+  lift_m: 0.3  # With several wires: first lift the body this high above where it stands [m].
+  step_m: 0.1  # With several wires: then move this far up, down, forward, back, left and right of the lifted pose and back [m].

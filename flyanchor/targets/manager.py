@@ -22,8 +22,14 @@ Targets are assumed static, so :meth:`TargetsManager.predict` leaves every state
 grows the covariance by ``Q · dt``.
 
 Association: an observation updates the nearest known target whose position is within
-``c_target_m`` and whose label is compatible (labels must be equal when both are known); otherwise
-a new target is registered with the next integer id.
+``c_target_m``, whose axis (target y) is within ``c_axis_deg`` of the observed one (as lines: a twin's
+flipped y counts as the same axis) and whose label is compatible (labels must be equal when both are
+known); otherwise a new target is registered with the next integer id. The axis gate keeps two
+bars or branches that meet (limbs leaving a trunk side by side, a bar and its post) from being
+merged into one filter whose frame lies between them (measured with ``scripts/scan_bench.py`` on
+the tree scene: a target limb and the limb below it, 36° apart and within 0.3 m of each other at
+the trunk, fused into a "target" 0.15 m / 17° off both; single observations of one bar scatter by
+at most ≈ 7° about its axis).
 
 Twin handling: a bar seen from its other side is reported as the same frame turned half a turn
 about its own symmetry axis (by default the target z axis, i.e. x and y flipped). Before the
@@ -93,6 +99,10 @@ class TargetsConfig(BaseModel):
     )
     converged_min_observations: int = Field(
         5, ge=1, description="... and it has been observed at least this many times."
+    )
+    c_axis_deg: float | None = Field(
+        20.0, gt=0.0, le=90.0, description="Association gate on the axis [deg]: an observation whose axis (target y, "
+        "as a line) is farther than this from a known target's axis does not update it; null = no gate (the paper)."
     )
     association: Literal["point", "axis"] = Field(
         "axis", description="How c_target is measured: 'point' = distance between frame origins (the paper); "
@@ -322,11 +332,17 @@ class TargetsManager:
             f.predict(dt)
 
     def associate(self, obs: TargetObservation) -> int | None:
-        """Id of the nearest label-compatible target within ``c_target_m`` of ``obs.p_world``, or None."""
+        """Id of the nearest label-compatible target within ``c_target_m`` of ``obs.p_world`` and within
+        ``c_axis_deg`` of its axis, or None."""
         best_id: int | None = None
         best_d = self.config.c_target_m
+        gate = self.config.c_axis_deg
+        cos_gate = math.cos(math.radians(gate)) if gate is not None else -1.0
+        y_obs = Rotation.from_quat(obs.q_world_xyzw).apply([0.0, 1.0, 0.0]) if gate is not None else None
         for tid, f in self._filters.items():
             if not f.compatible(obs.label):
+                continue
+            if y_obs is not None and abs(float(y_obs @ f.R_world_target.apply([0.0, 1.0, 0.0]))) < cos_gate:
                 continue
             d = self._distance(obs, f)
             if d < best_d:
