@@ -116,7 +116,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.lapack import dgtsv
 from scipy.spatial import cKDTree
 
-from flyanchor.sim.wire_kernels import broadphase_keep, collide_box, collide_plane, contact_forces, solve_chain
+from flyanchor.sim.wire_kernels import (
+    begin_capsule_contacts,
+    broadphase_keep,
+    capsule_friction,
+    collide_box,
+    collide_capsule,
+    collide_plane,
+    contact_forces,
+    predict_positions,
+    project_capsule_contacts,
+    self_contact,
+    solve_chain,
+)
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
@@ -321,13 +333,41 @@ class Wire:
         self.force_on_anchor_world = np.zeros(3)
         self.time_s = 0.0
         self._rest_time = 0.0  # how long the wire has been at rest with still ends [s]
-        self._near_obstacles: list[Primitive] = list(self.obstacles)
+        self._near_obstacles = list(self.obstacles)
         self._obs_items: tuple[Primitive, ...] = ()  # broadphase cache (see _obstacle_bounds)
         self._obs_c, self._obs_r, self._obs_plane = np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=bool)
         self._last_h = 1.0
         self._update_masses()
 
     # ------------------------------------------------------------------ state
+    @property
+    def _near_obstacles(self) -> list[Primitive]:
+        """The obstacles the broadphase kept for this step; setting it also sets the capsule arrays
+        of the bar contacts (:meth:`_set_near_capsules`)."""
+        return self._near_list
+
+    @_near_obstacles.setter
+    def _near_obstacles(self, obstacles: list[Primitive]) -> None:
+        self._near_list = obstacles
+        self._set_near_capsules([c for c in obstacles if isinstance(c, Capsule)])
+
+    def _set_near_capsules(self, caps: list[Capsule]) -> None:
+        """Contact surfaces of the K near capsules, in order: axis start ``_cap_a`` and end ``_cap_b``
+        (K, 3) [m; world], axis ``_cap_ab`` (K, 3) [m], ``_cap_ab2`` = |ab|² (K,) [m²] and ``_cap_R``
+        (K,) [m]: R_c − r, R_c = (R + r) / cos(l_seg / 2(R + r)) the radius of the contact nodes' centres
+        (r the wire radius), so that the chord between two contact nodes clears the bar."""
+        r_wire = 0.5 * self.params.diameter_m
+        K = len(caps)
+        a, b = np.zeros((K, 3)), np.zeros((K, 3))
+        ab2, R = np.zeros(K), np.zeros(K)
+        for k, c in enumerate(caps):
+            a[k], b[k] = c.p0_world, c.p1_world
+            d = c.p1_world - c.p0_world
+            ab2[k] = float(d @ d)
+            Rr = c.radius_m + r_wire
+            R[k] = Rr / math.cos(min(0.5 * self.l_seg / Rr, 0.7)) - r_wire
+        self._cap_a, self._cap_b, self._cap_ab, self._cap_ab2, self._cap_R = a, b, b - a, ab2, R
+
     @property
     def nodes_world(self) -> NDArray[np.float64]:
         """Node positions (N, 3) [m; world], exit first (a copy)."""
@@ -393,9 +433,25 @@ class Wire:
         self._radius = np.full(len(self._x), 0.5 * self.params.diameter_m)
         self._radius[-1] = max(self.params.anchor_radius_m, 0.5 * self.params.diameter_m)
 
+    def _update_exit_masses(self) -> None:
+        """:meth:`_update_masses` after a change of the exit segment's rest length only (same node
+        count): the masses and inverse masses of nodes 0 and 1, with the same arithmetic. The
+        contact state it would reset (``_wk``, ``_nu``) is rebuilt at every substep's start."""
+        N = len(self._x)
+        if N < 3 or len(self._m) != N:
+            self._update_masses()
+            return
+        c = 0.5 * self.params.mass_per_m_kg
+        r = self._rest
+        self._m[0] = max(c * r[0], 1e-9)
+        m1 = max(c * r[1] + c * r[0], 1e-9)
+        self._m[1] = m1
+        self._w[1] = 1.0 / m1
+
     def _set_paid_out(self, L: float) -> None:
         """Realise paid-out length L [m] at the exit segment, inserting/removing nodes."""
         L = max(float(L), 1e-4)
+        n0 = len(self._x)
         tail = float(self._rest[1:].sum())
         r0 = L - tail
         while r0 > 1.5 * self.l_seg:
@@ -426,7 +482,11 @@ class Wire:
             self._lifted = np.delete(self._lifted, 1)
             self._sliding = np.delete(self._sliding, 1)
         self._rest[0] = max(r0, 1e-4)
-        self._update_masses()  # the exit segment's rest length changed even without a node change
+        # the exit segment's rest length changed even without a node change
+        if len(self._x) == n0:
+            self._update_exit_masses()
+        else:
+            self._update_masses()
 
     # ------------------------------------------------------------------ stepping
     def step(
@@ -474,13 +534,16 @@ class Wire:
                 self._set_paid_out(L0 + a * (L1 - L0))
             pa = None if free else pa0 + a * (pa1 - pa0)
             self._substep(h, pe0 + a * (pe1 - pe0), pa, f_ext)
-            T = np.maximum(self._mu, 0.0) / (h * h)
-            d0 = self._x[1] - self._x[0]
-            dn = self._x[-2] - self._x[-1]
-            t_exit += T[0]
-            t_anchor += T[-1]
-            f_exit += T[0] * d0 / max(float(np.linalg.norm(d0)), 1e-12)
-            f_anchor += T[-1] * dn / max(float(np.linalg.norm(dn)), 1e-12)
+            x = self._x
+            hh = h * h
+            T0 = max(float(self._mu[0]), 0.0) / hh
+            Tn = max(float(self._mu[-1]), 0.0) / hh
+            d0 = x[1] - x[0]
+            dn = x[-2] - x[-1]
+            t_exit += T0
+            t_anchor += Tn
+            f_exit += T0 * d0 / max(math.sqrt(float(d0.dot(d0))), 1e-12)  # = np.linalg.norm(d0), bit for bit
+            f_anchor += Tn * dn / max(math.sqrt(float(dn.dot(dn))), 1e-12)
         self.tension_at_exit_n = t_exit / ns
         self.tension_at_anchor_n = t_anchor / ns
         self.force_on_exit_world = f_exit / ns
@@ -594,7 +657,19 @@ class Wire:
         """Whether the last :meth:`step` kept the wire asleep (at rest, ends still)."""
         return self._rest_time >= self.params.sleep_after_s > 0.0
 
-    def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
+    def _predict(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None,
+                 f_ext: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gravity, the free anchor's force and damping on the velocities (in place), then the
+        predictions (N, 3) [m] with the ends imposed (compiled: :func:`wire_kernels.predict_positions`,
+        as :meth:`_predict_reference`)."""
+        P = self.params
+        damp = math.exp(-P.damping_per_s * h) if P.damping_per_s > 0 else 1.0
+        return predict_positions(self._x, self._v, self._w, h, P.gravity_mps2, damp, pe, pe if pa is None else pa,
+                                 pa is not None, f_ext)
+
+    def _predict_reference(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None,
+                           f_ext: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Numpy reference of :meth:`_predict`."""
         P = self.params
         x, v, w = self._x, self._v, self._w
         dyn = w > 0
@@ -607,6 +682,12 @@ class Wire:
         p[0] = pe
         if pa is not None:
             p[-1] = pa
+        return p
+
+    def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
+        P = self.params
+        x = self._x
+        p = self._predict(h, pe, pa, f_ext)
         self._mu_prev = self._mu.copy()
         self._mu[:] = 0.0
         self._begin_capsule_contacts(p, x)
@@ -713,6 +794,24 @@ class Wire:
 
     # ------------------------------------------------------------------ bar (capsule) contacts
     def _begin_capsule_contacts(self, p: NDArray[np.float64], x: NDArray[np.float64]) -> None:
+        """Compiled :meth:`_begin_capsule_contacts_reference` (:func:`wire_kernels.begin_capsule_contacts`)."""
+        N = len(p)
+        prev = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
+        lifted = self._lifted if len(self._lifted) == N else np.zeros(N, dtype=bool)
+        if len(self._sliding) != N:
+            self._sliding = np.zeros(N, dtype=bool)
+        P = self.params
+        cmask, nu, ccap, dyn, wk = begin_capsule_contacts(
+            p, x, self._w, self._rest, self._radius, prev, lifted, self._free_anchor, P.exit_free_length_m,
+            P.hook_exclusion_m, P.capsule_contact_gap_m, self._cap_a, self._cap_b, self._cap_ab, self._cap_ab2,
+            self._cap_R, self._cap_R)
+        self._cmask, self._nu, self._ccap, self._dyn_contact, self._wk = cmask, nu, ccap, dyn, wk
+        self._stick = cmask.copy()
+        self._lifted = lifted & ~cmask  # until it touches the bar again
+        self._slid = np.zeros(N, dtype=bool)
+        self._contact_N = np.zeros(N)
+
+    def _begin_capsule_contacts_reference(self, p: NDArray[np.float64], x: NDArray[np.float64]) -> None:
         """Find the nodes on capsules (bars, branches) for this substep and pin them.
 
         A dynamic node whose prediction ``p`` lies within ``capsule_contact_gap_m`` of a capsule's
@@ -722,7 +821,8 @@ class Wire:
         :meth:`_capsule_friction` then frees the nodes the wire lifts off and slides the ones whose
         needed friction leaves Coulomb's cone. Contact nodes sit at
         R_c = (R + r) / cos(l / (2 (R + r))), so that the chord between two of them clears the bar.
-        Sets ``_cmask`` (N,), ``_nu`` (N, 3), ``_ccap`` (N,) (capsule index or -1) and ``_wk`` (N,).
+        Sets ``_cmask`` (N,), ``_nu`` (N, 3), ``_ccap`` (N,) (capsule index into the ``_cap_*`` arrays
+        of :meth:`_set_near_capsules`, or -1) and ``_wk`` (N,).
         """
         N = len(p)
         nu = np.zeros((N, 3))
@@ -746,21 +846,12 @@ class Wire:
             from_anchor = np.concatenate([np.cumsum(self._rest[::-1])[::-1], [0.0]])
             dyn = dyn & (from_anchor > self.params.hook_exclusion_m)
         gap = self.params.capsule_contact_gap_m
-        r_wire = 0.5 * self.params.diameter_m
-        self._cap_axes: list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]] = []  # (a, ab, |ab|², R_c - r)
-        for c in self._near_obstacles:
-            if not isinstance(c, Capsule):
-                continue
-            a, ab = c.p0_world, c.p1_world - c.p0_world
-            ab2 = float(ab @ ab)
-            Rr = c.radius_m + r_wire
-            Rc = Rr / math.cos(min(0.5 * self.l_seg / Rr, 0.7))
-            self._cap_axes.append((a, ab, ab2, Rc - r_wire))
-            k = len(self._cap_axes) - 1
+        for k in range(len(self._cap_ab2)):
+            a, ab, ab2, R_surf = self._cap_a[k], self._cap_ab[k], float(self._cap_ab2[k]), float(self._cap_R[k])
             t = np.clip((p - a) @ ab / ab2, 0.0, 1.0)
             dv = p - (a + t[:, None] * ab)
             dist = np.sqrt(np.einsum("ij,ij->i", dv, dv))
-            reach = Rc - r_wire + self._radius + np.where(lifted, 0.0, gap)
+            reach = R_surf + self._radius + np.where(lifted, 0.0, gap)
             m = dyn & ~cmask & (dist < reach)
             # a fast node whose motion x → p passes through the bar is caught too (no tunnelling)
             far = np.nonzero(dyn & ~cmask & ~m)[0]
@@ -771,7 +862,7 @@ class Wire:
                 cand = far[np.linalg.norm(mid - (a + tm[:, None] * ab), axis=1) < reach[far] + half]
                 if len(cand):
                     s_, t_ = closest_points_segments(x[cand], p[cand], np.broadcast_to(a, (len(cand), 3)),
-                                                     np.broadcast_to(c.p1_world, (len(cand), 3)))
+                                                     np.broadcast_to(self._cap_b[k], (len(cand), 3)))
                     q = x[cand] + s_[:, None] * (p[cand] - x[cand]) - (a + t_[:, None] * ab)
                     m[cand[np.linalg.norm(q, axis=1) < reach[cand]]] = True
             if m.any():
@@ -781,7 +872,7 @@ class Wire:
         stay = prev & cmask
         p[stay] = x[stay]  # resting nodes keep their place (static friction)
         self._cmask, self._nu, self._ccap = cmask, nu, ccap
-        self._project_capsule_contacts(p, x_side=x)
+        self._project_capsule_contacts_reference(p, x_side=x)
         self._stick = cmask.copy()
         self._lifted = lifted & ~cmask  # until it touches the bar again
         self._slid = np.zeros(N, dtype=bool)
@@ -792,6 +883,13 @@ class Wire:
 
     def _project_capsule_contacts(self, p: NDArray[np.float64], idx: NDArray[np.intp] | None = None,
                                   x_side: NDArray[np.float64] | None = None) -> None:
+        """Compiled :meth:`_project_capsule_contacts_reference` (:func:`wire_kernels.project_capsule_contacts`)."""
+        idx = np.nonzero(self._cmask)[0] if idx is None else idx
+        project_capsule_contacts(p, np.asarray(idx, dtype=np.int64), self._ccap, self._cap_a, self._cap_ab, self._cap_ab2,
+                                 self._cap_R, self._radius, self._nu, p if x_side is None else x_side, x_side is not None)
+
+    def _project_capsule_contacts_reference(self, p: NDArray[np.float64], idx: NDArray[np.intp] | None = None,
+                                            x_side: NDArray[np.float64] | None = None) -> None:
         """Put contact nodes (all, or ``idx``) on their capsule's contact surface and refresh ν.
 
         ``x_side`` (N, 3): positions at the substep start; a node predicted deep inside the bar
@@ -801,9 +899,8 @@ class Wire:
         if not len(idx):
             return
         for k in np.unique(self._ccap[idx]):
-            surf = self._cap_axes[int(k)]
             sel = idx[self._ccap[idx] == k]
-            a, ab, ab2, R = surf
+            a, ab, ab2, R = self._cap_a[k], self._cap_ab[k], float(self._cap_ab2[k]), float(self._cap_R[k])
             t = np.clip((p[sel] - a) @ ab / ab2, 0.0, 1.0)
             c = a + t[:, None] * ab
             dv = p[sel] - c
@@ -874,6 +971,19 @@ class Wire:
         return -fn, Ft, k
 
     def _capsule_friction(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64]) -> bool:
+        """Compiled :meth:`_capsule_friction_reference` (:func:`wire_kernels.capsule_friction`, with
+        :func:`wire_kernels.slide_capstan_runs` for :meth:`_slide_capstan_runs_reference`)."""
+        if not self._cmask.any():
+            return False
+        P = self.params
+        free = self._free_anchor
+        return capsule_friction(p, h, f_ext if free else np.zeros(3), P.anchor_mass_kg if free else 0.0, self._m, self._w,
+                                self._wk, self._nu, self._rest, self._mu, self._cmask, self._stick, self._lifted, self._ccap,
+                                self._contact_N, self._sliding, self._slid, self._cap_a, self._cap_ab, self._cap_ab2,
+                                self._cap_R, self._radius, P.axial_stiffness_n, P.gravity_mps2, P.friction_static,
+                                P.friction_dynamic, P.friction_tolerance_n)
+
+    def _capsule_friction_reference(self, p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64]) -> bool:
         """Coulomb's law on the pinned contact nodes after a chain solve; returns whether any moved.
 
         A node the wire pulls off the bar (N ≤ 0) becomes free. A pinned node whose tangential
@@ -903,7 +1013,7 @@ class Wire:
             self._ccap[free] = -1
             self._contact_N[free] = 0.0
             self._wk[free] = self._w[free]
-        moved_runs = self._slide_capstan_runs(p, h) if not lift.any() else np.zeros(0, dtype=np.intp)
+        moved_runs = self._slide_capstan_runs_reference(p, h) if not lift.any() else np.zeros(0, dtype=np.intp)
         if len(moved_runs):
             slip &= ~np.isin(idx, moved_runs)
         if slip.any():
@@ -911,11 +1021,11 @@ class Wire:
             ds = 0.5 * (ft[slip] - P.friction_dynamic * N[slip]) / np.maximum(k[slip], 1e-9)
             ds = np.minimum(ds, 0.25 * self._rest[np.minimum(js, len(self._rest) - 1)])
             p[js] += (ds / np.maximum(ft[slip], 1e-15))[:, None] * Ft[slip]
-            self._project_capsule_contacts(p, js)
+            self._project_capsule_contacts_reference(p, js)
             self._slid[js] = True
         return bool(lift.any() or slip.any() or len(moved_runs))
 
-    def _slide_capstan_runs(self, p: NDArray[np.float64], h: float) -> NDArray[np.intp]:
+    def _slide_capstan_runs_reference(self, p: NDArray[np.float64], h: float) -> NDArray[np.intp]:
         """Capstan law on every run a..b of pinned nodes on one capsule: with T_A, T_B the tensions
         entering and leaving it and θ the angle the wire turns through over the run, the run holds
         while T_B ≤ e^{μ θ} T_A and T_A ≤ e^{μ θ} T_B (μ_s at rest, μ_d sliding). Otherwise the whole
@@ -966,7 +1076,7 @@ class Wire:
             tgt = s[1:-1] + delta
             p[a : b + 1] = np.stack([np.interp(tgt, s, path[:, c]) for c in range(3)], axis=1)
             run = np.arange(a, b + 1)
-            self._project_capsule_contacts(p, run)
+            self._project_capsule_contacts_reference(p, run)
             self._slid[run] = True
             moved.append(run)
         return np.concatenate(moved) if moved else np.zeros(0, dtype=np.intp)
@@ -995,6 +1105,15 @@ class Wire:
         p[idx] -= scale[:, None] * tang
 
     def _collide_capsule(self, p, x_start, c: Capsule, dyn, friction: bool) -> None:
+        """Compiled :meth:`_collide_capsule_reference` (:func:`wire_kernels.collide_capsule`), in place."""
+        P = self.params
+        collide_capsule(p, c.p0_world, c.p1_world, c.radius_m, self._radius, float(self._radius.max()),
+                        float(self._rest.max()), P.self_contact_margin_m, P.diameter_m, dyn, self._cmask, self._wk,
+                        self._near_mask)
+
+    def _collide_capsule_reference(self, p, x_start, c: Capsule, dyn, friction: bool) -> None:
+        """Numpy reference of :meth:`_collide_capsule`: push the unpinned nodes and the segment
+        interiors out of the capsule (frictionless), mark the nodes near it for the self-contact."""
         a, b = c.p0_world, c.p1_world
         ab = b - a
         ab2 = float(ab @ ab)
@@ -1130,7 +1249,19 @@ class Wire:
         if friction:
             self._apply_friction(p, x_start, idx, np.broadcast_to(n, (len(idx), 3)), pen[idx])
 
+    #: up to this many candidate segments the self-contact pairs are found by brute force, above by a k-d tree
+    _SELF_CONTACT_BRUTE_MAX = 48
+
     def _self_contact(self, p: NDArray[np.float64]) -> None:
+        """Compiled :meth:`_self_contact_reference` (:func:`wire_kernels.self_contact`), in place."""
+        P = self.params
+        self_contact(p, self._near_mask, self._w, self._wk, self._rest, self._cmask, self._stick, self._lifted, self._nu,
+                     self._ccap, P.self_contact_thickness_m, P.hook_radius_m, P.diameter_m, P.hook_exclusion_m,
+                     self._SELF_CONTACT_BRUTE_MAX)
+
+    def _self_contact_reference(self, p: NDArray[np.float64]) -> None:
+        """Numpy reference of :meth:`_self_contact`: segment–segment contact between non-adjacent
+        segments near a capsule, then the anchor's hook against the rest of the wire."""
         P = self.params
         w = self._wk
         M = len(p) - 1
@@ -1141,7 +1272,7 @@ class Wire:
             dseg = p[seg_ids + 1] - p[seg_ids]
             seg_len = np.sqrt(np.einsum("ij,ij->i", dseg, dseg))
             rad = float(seg_len.max()) + thick
-            if len(seg_ids) > 48:
+            if len(seg_ids) > self._SELF_CONTACT_BRUTE_MAX:
                 pairs = cKDTree(mids).query_pairs(rad, output_type="ndarray")
             else:  # brute force is cheaper than building a tree for a few segments
                 dd = mids[:, None, :] - mids[None, :, :]
