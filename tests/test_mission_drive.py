@@ -48,7 +48,8 @@ class QuasiStaticCubix:
     """The rig: body position ``p_world`` (3,) [m] is the truth the stack never reads directly."""
 
     def __init__(self, exits_body: np.ndarray, ties_world: np.ndarray, offsets_m: np.ndarray,
-                 lock_tension_n: float = 8.0, slip_above_n: dict[int, float] | None = None) -> None:
+                 lock_tension_n: float = 8.0, slip_above_n: dict[int, float] | None = None,
+                 pinned: bool = False) -> None:
         self.exits, self.ties, self.offsets = exits_body, ties_world, offsets_m
         self.p_world = np.array([0.0, 0.0, Z_GROUND_M])
         d0 = np.linalg.norm(ties_world - (self.p_world + exits_body), axis=1)
@@ -56,6 +57,7 @@ class QuasiStaticCubix:
         self.drones = [object()] * len(exits_body)
         self.slip_above_n = dict(slip_above_n or {})
         self.slipped: set[int] = set()
+        self.pinned = pinned  # standing with ground friction enough to stay put
         self.t = 0.0
         self.max_tension_n = 0.0
         self._settle()
@@ -79,9 +81,10 @@ class QuasiStaticCubix:
             grad = -(K_N_PER_M * s / d) @ v + np.array([0.0, 0.0, MASS_KG * G])
             return e, grad
 
-        res = minimize(energy, self.p_world, jac=True, method="L-BFGS-B",
-                       bounds=[(None, None), (None, None), (Z_GROUND_M, None)], options={"ftol": 1e-15, "gtol": 1e-9})
-        self.p_world = res.x
+        if not self.pinned:
+            res = minimize(energy, self.p_world, jac=True, method="L-BFGS-B",
+                           bounds=[(None, None), (None, None), (Z_GROUND_M, None)], options={"ftol": 1e-15, "gtol": 1e-9})
+            self.p_world = res.x
         t = self._tensions(self.p_world)
         for i, limit in self.slip_above_n.items():
             if t[i] > limit:
@@ -167,3 +170,20 @@ def test_a_tie_that_gives_way_fails_the_drive_naming_it_and_the_winches_hold() -
         r.drive()
     assert exc.value.phase == "drive" and exc.value.anchor == 2 and "slipped" in exc.value.reason
     assert all(w.held for w in rig.winches)
+
+
+def test_a_locked_wire_that_relaxes_is_wound_taut_again_and_held() -> None:
+    """While the other side ties (minutes), a held wire whose wrap settles goes slack: the runner
+    winds it in until it is back above the lock tension, then holds it."""
+    rig = QuasiStaticCubix(EXITS_4, TIES_4, offsets_m=np.full(4, 0.5), lock_tension_n=12.0, pinned=True)
+    r = _runner(rig)
+    rig.offsets[0] -= 0.01  # the wrap of wire 0 settles: 1 cm more wire between exit and tie, slack
+    rig.wait(0.1)
+    assert rig.winches[0].tension_n < 1.0
+    for _ in range(200):  # 20 s at 10 Hz
+        rig.wait(0.1)
+        r._keep_locked_taut()
+    lock = r.config.lock_tension_n
+    assert rig.winches[0].held and rig.winches[0].tension_n >= lock
+    assert rig.winches[0].tension_n < 3.0 * lock  # not wound on once taut
+    assert all(w.held for w in rig.winches[1:])

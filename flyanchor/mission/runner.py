@@ -61,6 +61,8 @@ class MissionConfig(BaseModel):
     reel_tension_n: float = Field(25.0, gt=0.0, description="while reeling, this tension means the drone is against the bar: its motors go off and it hangs on the wire [N]")
     odometry_only_at_bar: bool = Field(True, description="while tensioning (the drone next to its bar) fuse only the drone's odometry: the camera sees it through the bar and its own wire")
     reel_timeout_s: float = Field(6.0, gt=0.0, description="motors off after reeling this long even below reel_tension_n [s]")
+    keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=0.242, description="a locked wire that falls below lock_tension_n while the others are tied is wound in at this speed [m/s]")
+    keep_taut_hysteresis: float = Field(1.5, ge=1.0, description="... until its tension is back above lock_tension_n times this, then held [-]")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
@@ -93,6 +95,7 @@ class Anchor:
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
     p_world_tie: NDArray[np.float64] | None = None  # where the standing part meets its target (first pass) [m; world]
     t_hang: float = 0.0  # when it began being reeled in, then when its motors went off [s]
+    rewinding: bool = False  # locked, and being wound in again because its tension fell below the lock tension
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
 
@@ -128,6 +131,7 @@ class MissionRunner:
     def _tick(self, active: list[Anchor]) -> None:
         """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
         self.rig.wait(self.dt)
+        self._keep_locked_taut()
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
         # next to its bar the camera sees the drone through the bar and its own wire (biased fixes):
         # a drone being tensioned keeps to its odometry
@@ -155,6 +159,23 @@ class MissionRunner:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
         for a in flying:
             self._control(a, a in active)
+
+    def _keep_locked_taut(self) -> None:
+        """While other anchors launch and tie, each locked wire is kept taut: a held winch keeps its
+        length, and a wire that relaxes (its wrap settling, CubiX shifting) below the lock tension
+        would leave a slack wrap with nothing to grip — it is wound in slowly until it is back above
+        ``lock_tension_n``, then held again."""
+        for a in self.anchors:
+            if a.state != "locked":
+                continue
+            w = self.rig.winches[a.index]
+            st = w.read()
+            if st.tension_n < self.config.lock_tension_n and not a.rewinding:
+                w.command_length(max(0.05, st.paid_out_m - 1.0), self.config.keep_taut_speed_mps)
+                a.rewinding = True
+            elif st.tension_n >= self.config.lock_tension_n * self.config.keep_taut_hysteresis and a.rewinding:
+                w.hold()
+                a.rewinding = False
 
     def _known_capsules(self) -> list[KnownCapsule]:
         """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes)."""
