@@ -199,3 +199,25 @@ def test_self_contact_pushes_crossing_segments_apart_like_the_reference(n_candid
     w2._self_contact_reference(p_b)
     assert not np.allclose(p_a, nodes)  # turns 1.5 mm apart, thickness 4 mm: pushed
     np.testing.assert_allclose(p_a, p_b, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("free", [False, True])
+def test_compiled_substep_equals_the_phase_by_phase_substep(free: bool) -> None:
+    """``wire_kernels.substep`` (one kernel) and ``Wire._substep_phases`` (the phase methods one by one)
+    step a wire over a bar, onto a box and the ground, winding, bit for bit."""
+    from flyanchor.sim.wire import Box
+
+    obstacles = [Capsule([0.5, -1.0, 0.21], [0.5, 1.0, 0.215], 0.02), Box([1.2, 0.0, 0.1], np.eye(3), [0.2, 0.5, 0.1]), Plane()]
+    wires = [Wire(61, WireParams(), [0.0, 0.0, 1.0], [1.6, 0.0, 0.9], paid_out_m=2.4, obstacles=obstacles) for _ in range(2)]
+    wires[1].compiled_substep = False
+    pinned = 0
+    for k in range(150):
+        for w in wires:
+            if free:
+                w.step(0.002, [0.0, 0.0, 1.0], None, paid_out_m=2.4 - 0.001 * k, f_world_anchor_ext=[0.0, 0.05, 0.95])
+            else:
+                w.step(0.002, [0.0, 0.0, 1.0], [1.6 - 0.004 * k, 0.001 * k, 0.9 - 0.004 * k], paid_out_m=2.4 - 0.001 * k)
+        _assert_same_state(wires[0], wires[1], 0.0)
+        assert wires[0].force_on_exit_world.tolist() == wires[1].force_on_exit_world.tolist()
+        pinned += int(wires[0]._cmask.sum())
+    assert pinned > 0  # the bar contacts were exercised

@@ -128,10 +128,14 @@ from flyanchor.sim.wire_kernels import (
     project_capsule_contacts,
     self_contact,
     solve_chain,
+    substep,
 )
+from flyanchor.sim.wire_kernels import OBSTACLE_BOX, OBSTACLE_CAPSULE, OBSTACLE_PLANE
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
 G_MPS2 = 9.80665
+_EYE3 = np.eye(3)
+_ORTHO_TOL = 1e-6 + 1e-5 * _EYE3  # np.allclose's atol + rtol·|I|
 
 
 # --------------------------------------------------------------------------------------------------
@@ -175,7 +179,8 @@ class Box:
     def __post_init__(self) -> None:
         object.__setattr__(self, "center_world", check_vector("center_world", self.center_world, 3))
         R = np.asarray(self.R_world_box, dtype=np.float64)
-        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
+        # = np.allclose(R Rᵀ, I, atol=1e-6) (rtol 1e-5), without its overhead (a Box per physics step for CubiX)
+        if R.shape != (3, 3) or not bool((np.abs(R @ R.T - _EYE3) <= _ORTHO_TOL).all()):
             raise ValueError(f"R_world_box must be a (3, 3) rotation, got {R!r}")
         object.__setattr__(self, "R_world_box", R)
         h = check_vector("half_size_m", self.half_size_m, 3)
@@ -349,7 +354,39 @@ class Wire:
     @_near_obstacles.setter
     def _near_obstacles(self, obstacles: list[Primitive]) -> None:
         self._near_list = obstacles
-        self._set_near_capsules([c for c in obstacles if isinstance(c, Capsule)])
+        # the same obstacles as arrays for wire_kernels.substep: kind and index per obstacle, in order
+        caps: list[Capsule] = []
+        boxes: list[Box] = []
+        planes: list[Plane] = []
+        kind: list[int] = []
+        index: list[int] = []
+        for prim in obstacles:
+            if isinstance(prim, Capsule):
+                kind.append(OBSTACLE_CAPSULE)
+                index.append(len(caps))
+                caps.append(prim)
+            elif isinstance(prim, Box):
+                kind.append(OBSTACLE_BOX)
+                index.append(len(boxes))
+                boxes.append(prim)
+            else:
+                kind.append(OBSTACLE_PLANE)
+                index.append(len(planes))
+                planes.append(prim)
+        self._set_near_capsules(caps)
+        self._obs_kind, self._obs_index = np.array(kind, dtype=np.int64), np.array(index, dtype=np.int64)
+        self._cap_radius = np.array([c.radius_m for c in caps], dtype=np.float64)
+        if boxes:
+            self._box_c = np.stack([b.center_world for b in boxes])
+            self._box_R = np.stack([b.R_world_box for b in boxes])
+            self._box_h = np.stack([b.half_size_m for b in boxes])
+        else:
+            self._box_c, self._box_R, self._box_h = np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3))
+        if planes:
+            self._plane_n = np.stack([q.normal_world for q in planes])
+            self._plane_d = np.array([q.offset_m for q in planes], dtype=np.float64)
+        else:
+            self._plane_n, self._plane_d = np.zeros((0, 3)), np.zeros(0)
 
     def _set_near_capsules(self, caps: list[Capsule]) -> None:
         """Contact surfaces of the K near capsules, in order: axis start ``_cap_a`` and end ``_cap_b``
@@ -358,6 +395,10 @@ class Wire:
         (r the wire radius), so that the chord between two contact nodes clears the bar."""
         r_wire = 0.5 * self.params.diameter_m
         K = len(caps)
+        if K == 0:
+            z3 = np.zeros((0, 3))
+            self._cap_a, self._cap_b, self._cap_ab, self._cap_ab2, self._cap_R = z3, z3, z3, np.zeros(0), np.zeros(0)
+            return
         a, b = np.zeros((K, 3)), np.zeros((K, 3))
         ab2, R = np.zeros(K), np.zeros(K)
         for k, c in enumerate(caps):
@@ -528,14 +569,15 @@ class Wire:
         f_exit = np.zeros(3)
         t_anchor = 0.0
         f_anchor = np.zeros(3)
+        dpe = pe1 - pe0
+        dpa = pa1 - pa0
+        hh = h * h
         for k in range(1, ns + 1):
             a = k / ns
             if L1 != L0:
                 self._set_paid_out(L0 + a * (L1 - L0))
-            pa = None if free else pa0 + a * (pa1 - pa0)
-            self._substep(h, pe0 + a * (pe1 - pe0), pa, f_ext)
+            self._substep(h, pe0 + a * dpe, None if free else pa0 + a * dpa, f_ext)
             x = self._x
-            hh = h * h
             T0 = max(float(self._mu[0]), 0.0) / hh
             Tn = max(float(self._mu[-1]), 0.0) / hh
             d0 = x[1] - x[0]
@@ -684,7 +726,56 @@ class Wire:
             p[-1] = pa
         return p
 
+    #: Whether :meth:`_substep` runs as one compiled kernel (:func:`wire_kernels.substep`); False, or
+    #: any of :data:`_PHASES` replaced on the instance (e.g. by its ``_reference``), runs
+    #: :meth:`_substep_phases`, which calls the phase methods one by one (the same result).
+    compiled_substep: bool = True
+    #: The phase methods that :func:`wire_kernels.substep` inlines.
+    _PHASES: tuple[str, ...] = ("_predict", "_begin_capsule_contacts", "_solve_chain", "_capsule_friction", "_collide",
+                                "_collide_capsule", "_collide_box", "_collide_plane", "_self_contact",
+                                "_project_capsule_contacts", "_contact_forces")
+
+    def _kernel_params(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The float and int parameter vectors of :func:`wire_kernels.substep` (cached per params object)."""
+        P = self.params
+        cached = getattr(self, "_kparams", None)
+        if cached is None or cached[0] is not P:
+            fp = np.array([P.gravity_mps2, math.nan, P.axial_stiffness_n, P.friction_static, P.friction_dynamic,
+                           P.friction_tolerance_n, P.self_contact_thickness_m, P.hook_radius_m, P.diameter_m,
+                           P.hook_exclusion_m, P.self_contact_margin_m, P.exit_free_length_m, P.capsule_contact_gap_m,
+                           self.l_seg, P.anchor_mass_kg], dtype=np.float64)
+            ip = np.array([P.iterations, P.friction_passes, int(P.self_contact), self._SELF_CONTACT_BRUTE_MAX], dtype=np.int64)
+            cached = (P, fp, ip, None)
+            self._kparams = cached
+        return cached[1], cached[2]
+
     def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
+        """One XPBD substep of ``h`` [s] to exit ``pe`` and anchor ``pa`` (3,) [m] (None: free, driven
+        by ``f_ext`` (3,) [N]): compiled as one kernel, see :meth:`_substep_phases` for the steps."""
+        inst = self.__dict__
+        if not self.compiled_substep or any(name in inst for name in self._PHASES):
+            self._substep_phases(h, pe, pa, f_ext)
+            return
+        N = len(self._x)
+        stick = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
+        lifted = self._lifted if len(self._lifted) == N else np.zeros(N, dtype=bool)
+        if len(self._sliding) != N:
+            self._sliding = np.zeros(N, dtype=bool)
+        P = self.params
+        fp, ip = self._kernel_params()
+        fp[1] = math.exp(-P.damping_per_s * h) if P.damping_per_s > 0 else 1.0
+        (p, self._mu_prev, self._cmask, self._nu, self._ccap, self._wk, self._stick, self._lifted, self._slid,
+         self._contact_N, self._dyn_contact, self._near_mask, self._sliding) = substep(
+            self._x, self._v, self._w, self._m, self._rest, self._radius, self._mu, stick, lifted, self._sliding,
+            self._free_anchor, h, pe, pe if pa is None else pa, f_ext, fp, ip, self._cap_a, self._cap_b, self._cap_ab,
+            self._cap_ab2, self._cap_R, self._cap_radius, self._box_c, self._box_R, self._box_h, self._plane_n,
+            self._plane_d, self._obs_kind, self._obs_index)
+        self._x = p
+
+    def _substep_phases(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None,
+                        f_ext: NDArray[np.float64]) -> None:
+        """:meth:`_substep` phase by phase: prediction, bar contacts, ``iterations`` × (chain solve,
+        Coulomb passes on the bar contacts, collisions), self-contact."""
         P = self.params
         x = self._x
         p = self._predict(h, pe, pa, f_ext)

@@ -1216,6 +1216,92 @@ def self_contact(p: NDArray[np.float64], near_mask: NDArray[np.bool_], w: NDArra
                     p[k + side, j] += c * nrm[q, j]
 
 
+
+#: ``obs_kind`` codes of :func:`substep`'s obstacle list
+OBSTACLE_CAPSULE, OBSTACLE_BOX, OBSTACLE_PLANE = 0, 1, 2
+
+
+@njit(cache=True)
+def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], mass: NDArray[np.float64],
+            rest: NDArray[np.float64], radius: NDArray[np.float64], mu: NDArray[np.float64], stick_prev: NDArray[np.bool_],
+            lifted_prev: NDArray[np.bool_], sliding: NDArray[np.bool_], free_anchor: bool, h: float,
+            pe: NDArray[np.float64], pa: NDArray[np.float64], f_ext: NDArray[np.float64], fparams: NDArray[np.float64],
+            iparams: NDArray[np.int64], cap_a: NDArray[np.float64], cap_b: NDArray[np.float64], cap_ab: NDArray[np.float64],
+            cap_ab2: NDArray[np.float64], cap_R: NDArray[np.float64], cap_radius: NDArray[np.float64],
+            box_c: NDArray[np.float64], box_R: NDArray[np.float64], box_h: NDArray[np.float64],
+            plane_n: NDArray[np.float64], plane_d: NDArray[np.float64], obs_kind: NDArray[np.int64],
+            obs_idx: NDArray[np.int64]):
+    """One XPBD substep of :meth:`flyanchor.sim.wire.Wire._substep_phases` (same kernels in the same
+    order): prediction, bar contacts, ``iterations`` × (chain solve, Coulomb passes, collisions),
+    self-contact. ``v`` (N, 3) and ``mu`` (N-1,) are updated in place.
+
+    N nodes: x (N, 3) [m], v [m/s], w / mass / radius (N,), rest (N-1,) [m], last substep's flags
+    ``stick_prev`` / ``lifted_prev`` / ``sliding`` (N,); exit ``pe`` and kinematic anchor ``pa`` (3,)
+    [m] (``pa`` unused with ``free_anchor``), ``f_ext`` (3,) [N] on a free anchor. ``fparams``: gravity,
+    damping factor exp(-d h), EA, μ_s, μ_d, friction tolerance, self-contact thickness, hook radius,
+    diameter, hook exclusion, self-contact margin, exit free length, capture gap, l_seg, anchor mass
+    (free: added to the last node's contact mass); ``iparams``: iterations, friction passes,
+    self-contact on (1/0), brute-force limit. Near capsules as in :func:`begin_capsule_contacts`
+    (``cap_radius`` (K,) bar radius [m]); boxes ``box_c`` (B, 3), ``box_R`` (B, 3, 3), ``box_h``
+    (B, 3); planes ``plane_n`` (P, 3), ``plane_d`` (P,); collision order ``obs_kind`` / ``obs_idx``
+    (O,) (kind code, index into its arrays).
+
+    Returns (p (N, 3) new positions, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N,
+    dyn_contact, near_mask, sliding_new)."""
+    g, damp, EA, mu_s, mu_d, ftol = fparams[0], fparams[1], fparams[2], fparams[3], fparams[4], fparams[5]
+    thick, hook_r, diam, hook_ex, margin = fparams[6], fparams[7], fparams[8], fparams[9], fparams[10]
+    exit_free, gap, l_seg, anchor_mass = fparams[11], fparams[12], fparams[13], fparams[14]
+    iterations, friction_passes, self_on, brute_max = iparams[0], iparams[1], iparams[2], iparams[3]
+    N = x.shape[0]
+    p = predict_positions(x, v, w, h, g, damp, pe, pa, not free_anchor, f_ext)
+    mu_prev = mu.copy()
+    mu[:] = 0.0
+    cmask, nu, ccap, dyn, wk = begin_capsule_contacts(p, x, w, rest, radius, stick_prev, lifted_prev, free_anchor,
+                                                      exit_free, hook_ex, gap, cap_a, cap_b, cap_ab, cap_ab2, cap_R, cap_R)
+    stick = cmask.copy()
+    lifted = lifted_prev & ~cmask
+    slid = np.zeros(N, dtype=np.bool_)
+    contact_N = np.zeros(N)
+    near_mask = np.zeros(N, dtype=np.bool_)
+    f_cf = f_ext if free_anchor else np.zeros(3)
+    m_cf = anchor_mass if free_anchor else 0.0
+    r_max = radius.max()
+    for it in range(iterations):
+        res = solve_chain(p, wk, nu, mu, mu_prev, rest, EA, h)
+        last = it == iterations - 1
+        if last:
+            # extra Newton steps only when the chain is far from converged (a wire snapping taut)
+            extra = 0
+            while res > 1e-4 * l_seg and extra < 8:
+                res_new = solve_chain(p, wk, nu, mu, mu_prev, rest, EA, h)
+                extra += 1
+                if res_new > 0.5 * res:
+                    break
+                res = res_new
+        for _ in range(friction_passes if last else 1):
+            if not capsule_friction(p, h, f_cf, m_cf, mass, w, wk, nu, rest, mu, cmask, stick, lifted, ccap, contact_N,
+                                    sliding, slid, cap_a, cap_ab, cap_ab2, cap_R, radius, EA, g, mu_s, mu_d, ftol):
+                break
+            solve_chain(p, wk, nu, mu, mu_prev, rest, EA, h)
+        near_mask = np.zeros(N, dtype=np.bool_)
+        seg_max = rest.max()
+        for o in range(obs_kind.shape[0]):
+            k = obs_idx[o]
+            if obs_kind[o] == OBSTACLE_CAPSULE:
+                collide_capsule(p, cap_a[k], cap_b[k], cap_radius[k], radius, r_max, seg_max, margin, diam, dyn, cmask,
+                                wk, near_mask)
+            elif obs_kind[o] == OBSTACLE_BOX:
+                collide_box(p, x, box_c[k], box_R[k], box_h[k], radius, dyn, last, mu_s, mu_d)
+            else:
+                collide_plane(p, x, plane_n[k], plane_d[k], radius, dyn, last, mu_s, mu_d)
+        if self_on and last:
+            self_contact(p, near_mask, w, wk, rest, cmask, stick, lifted, nu, ccap, thick, hook_r, diam, hook_ex, brute_max)
+    sliding_new = slid & cmask
+    for i in range(N):
+        for j in range(3):
+            v[i, j] = (p[i, j] - x[i, j]) / h
+    return p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding_new
+
 __all__ = [
     "begin_capsule_contacts",
     "broadphase_keep",
@@ -1230,4 +1316,5 @@ __all__ = [
     "self_contact",
     "slide_capstan_runs",
     "solve_chain",
+    "substep",
 ]
