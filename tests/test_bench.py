@@ -29,3 +29,32 @@ def test_sim_benchmark_without_detector_and_validation() -> None:
         sim_benchmark(sim_s=0.0)
     with pytest.raises(ValueError, match="render_frames"):
         sim_benchmark(render_frames=0)
+
+
+def test_compiled_depth_post_processing_equals_the_numpy_reference() -> None:
+    """The benchmarked RGB-D frame's compiled depth path (metric depth, sky mask, D455 noise, edge
+    dropout) gives the numpy reference's image bit for bit from the same random stream."""
+    import copy
+
+    import numpy as np
+
+    from flyanchor.sim.world import SimWorld
+
+    world = SimWorld("four_frames", 3)
+    try:
+        world.set_helipads(True)
+        for i in range(len(world.drones)):
+            world.takeoff(i)
+        cam = world.camera
+        for _ in range(3):
+            world.advance(0.25)
+            state = copy.deepcopy(cam._rng.bit_generator.state)
+            frame = cam.render(world.data)
+            after = copy.deepcopy(cam._rng.bit_generator.state)
+            cam._rng.bit_generator.state = state
+            ref = cam._depth_from_buffer_reference()
+            np.testing.assert_array_equal(frame.depth_m, ref)
+            assert cam._rng.bit_generator.state == after  # the same draws
+            assert 0.0 < float((ref > 0).mean()) < 1.0
+    finally:
+        world.close()

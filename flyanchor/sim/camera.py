@@ -48,6 +48,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
@@ -115,6 +116,85 @@ def depth_edge_mask(depth_true_m: NDArray[np.floating], hit: NDArray[np.bool_], 
     edge[1:, :] |= dy
     edge[:-1, :] |= dy
     return edge
+
+
+@njit(cache=True)
+def _depth_hit_edges(raw: NDArray[np.float32], flip: bool, c: float, d: float, sky_z: NDArray[np.float32],
+                     jump_m: np.float32, want_edges: bool) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_], int, int]:
+    """The single-pass depth buffer ``raw`` (H, W) float32 (rows bottom-up when ``flip``) → z-depth
+    z = float32(d / (raw + c)) (H, W) [m] (float64 arithmetic, as :meth:`D455Camera._metric_depth`),
+    ``hit`` = z < ``sky_z`` (H, W), and (``want_edges``) :func:`depth_edge_mask` of (z, hit,
+    ``jump_m``); returns (z, hit, edge, number of hit pixels, number of edge pixels)."""
+    H, W = raw.shape
+    z = np.empty((H, W), dtype=np.float32)
+    hit = np.empty((H, W), dtype=np.bool_)
+    for r in range(H):
+        rr = H - 1 - r if flip else r
+        for q in range(W):  # a plain loop: vectorised
+            z[r, q] = np.float32(d / (np.float64(raw[rr, q]) + c))
+    n_hit = 0
+    for r in range(H):
+        for q in range(W):
+            h = z[r, q] < sky_z[r, q]
+            hit[r, q] = h
+            n_hit += h
+    edge = np.zeros((H, W), dtype=np.bool_)
+    n_edge = 0
+    if want_edges:
+        far = np.float32(1e6)
+        for r in range(H):
+            for q in range(W):
+                h0 = hit[r, q]
+                zq = z[r, q] if h0 else far
+                # two pixels that both see nothing are never an edge (both hold 1e6)
+                if q + 1 < W and (h0 or hit[r, q + 1]):
+                    zn = z[r, q + 1] if hit[r, q + 1] else far
+                    if abs(zn - zq) > jump_m:
+                        edge[r, q] = True
+                        edge[r, q + 1] = True
+                if r + 1 < H and (h0 or hit[r + 1, q]):
+                    zn = z[r + 1, q] if hit[r + 1, q] else far
+                    if abs(zn - zq) > jump_m:
+                        edge[r, q] = True
+                        edge[r + 1, q] = True
+        for r in range(H):
+            for q in range(W):
+                if edge[r, q]:
+                    n_edge += 1
+    return z, hit, edge, n_hit, n_edge
+
+
+@njit(cache=True)
+def _noisy_depth(z: NDArray[np.float32], hit: NDArray[np.bool_], noise: NDArray[np.float32], sigma_at_1m: np.float32,
+                 min_range: np.float32, max_range: np.float32, edge: NDArray[np.bool_], edge_u: NDArray[np.float64],
+                 edge_dropout_prob: float) -> NDArray[np.float32]:
+    """:meth:`D455Camera.add_depth_noise` after its random draws: ``noise`` (n_hit,) standard normal
+    float32 for the hit pixels in raster order, ``edge_u`` (n_edge,) uniform draws for the ``edge``
+    pixels in raster order (a pixel is dropped when its draw is < ``edge_dropout_prob``; empty: no
+    dropout). Same float32 arithmetic: z + n · (z² σ(1 m)); out of [min_range, max_range] → 0."""
+    H, W = z.shape
+    out = np.zeros((H, W), dtype=np.float32)
+    k = 0
+    e = 0
+    use_edges = edge_u.shape[0] > 0
+    for r in range(H):
+        for q in range(W):
+            ok = False
+            if hit[r, q]:
+                zv = z[r, q]
+                v = noise[k] * (zv * zv * sigma_at_1m)
+                v += zv
+                k += 1
+                ok = v >= min_range and v <= max_range
+                if ok:
+                    out[r, q] = v
+            if use_edges and edge[r, q]:
+                if edge_u[e] < edge_dropout_prob:
+                    out[r, q] = 0.0
+                e += 1
+            elif not ok:
+                out[r, q] = 0.0
+    return out
 
 
 def _owned_gl_context_class() -> type | None:
@@ -331,13 +411,40 @@ class D455Camera:
         self._draw(data)
         mujoco.mjr_readPixels(self._rgb_gl, self._depth_gl, self._viewport, self._mjr_context)
         rgb = self._upright(self._rgb_gl)
-        z = self._metric_depth()  # sky pixels hold the skybox's depth: masked out by ``hit``
-        hit = z < self._sky_z_m
-        depth = self.add_depth_noise(z, hit)
+        depth = self._depth_from_buffer()
         t = float(data.time)
         self._next_s = (math.floor(t / self.period_s + 1e-9) + 1.0) * self.period_s
         return RgbdFrame(rgb=rgb, depth_m=depth, timestamp_s=t,
                          T_world_camera=T_world_camera_optical(self.model, data, self.camera_id), intrinsics=self.intrinsics)
+
+    def _depth_from_buffer(self) -> NDArray[np.float32]:
+        """The read-back depth buffer → measured depth (H, W) float32 [m]: compiled
+        (:func:`_depth_hit_edges`, :func:`_noisy_depth`) and equal to :meth:`_depth_from_buffer_reference`,
+        with the same random draws in the same order."""
+        n = self.noise
+        if not n.enabled:
+            return self._depth_from_buffer_reference()
+        edges = n.edge_dropout_prob > 0.0
+        z, hit, edge, n_hit, n_edge = _depth_hit_edges(self._depth_gl, self._gl_context is not None, float(self._depth_c),
+                                                       float(self._depth_d), self._sky_z_m, np.float32(n.edge_jump_m), edges)
+        noise = self._rng.standard_normal(n_hit, dtype=np.float32)
+        edge_u = self._rng.random(n_edge) if edges else np.zeros(0)
+        return _noisy_depth(z, hit, noise, self._sigma_at_1m(), np.float32(n.min_range_m), np.float32(n.max_range_m), edge,
+                            edge_u, float(n.edge_dropout_prob))
+
+    def _depth_from_buffer_reference(self) -> NDArray[np.float32]:
+        """Numpy reference of :meth:`_depth_from_buffer`: metric depth, the sky mask, :meth:`add_depth_noise`."""
+        z = self._metric_depth()  # sky pixels hold the skybox's depth: masked out by ``hit``
+        return self.add_depth_noise(z, z < self._sky_z_m)
+
+    def _sigma_at_1m(self) -> np.float32:
+        """σ_z at 1 m [m] of the D455 model (float32): σ(z) = z² · σ(1 m)."""
+        n = self.noise
+        key = (self.intrinsics.fx, n.subpixel_px, n.baseline_m)
+        if getattr(self, "_sigma_key", None) != key:
+            self._sigma_key = key
+            self._sigma_1m = np.float32(d455_depth_sigma(1.0, self.intrinsics.fx, subpixel_px=n.subpixel_px, baseline_m=n.baseline_m))
+        return self._sigma_1m
 
     def render_segmentation(self, data: mujoco.MjData, level: str = "geom") -> NDArray[np.int32]:
         """LABELS / ORACLE ONLY — never an input of the stack. Per-pixel ids (H, W) int32, −1 = nothing:
