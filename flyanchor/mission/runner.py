@@ -401,7 +401,8 @@ class MissionRunner:
                     # each wire's share of the weight; one wire alone cannot balance it (it drags CubiX): no compliance
                     share = (tension_distribution_force(wd, with_position(T_meas, p_ref), exits, ties)
                              if len(locked) > 1 else tension)
-                    v = winch_speeds(T_meas, p_ref, v_ref, exits, ties, tension, share, cfg, wd.max_speed_mps)
+                    v = winch_speeds(T_meas, p_ref, v_ref, exits, ties, tension, share, cfg,
+                                     min(cfg.max_winch_speed_mps, wd.max_speed_mps))
                     for a, s, vi in zip(locked, states, v):
                         # aim two periods ahead at |v|: the winch runs at that speed until the next command
                         target = float(np.clip(s.paid_out_m + 2.0 * vi * self.dt, 0.05, wd.max_length_m))

@@ -41,6 +41,7 @@ class DriveConfig(BaseModel):
 
     speed_mps: float = Field(0.06, gt=0.0, le=0.242, description="Speed of the body's reference position along a move [m/s] (the winches wind at ≤ 0.242 m/s).")
     gain_per_s: float = Field(1.5, gt=0.0, le=20.0, description="Feedback gain from length error to winch speed [1/s].")
+    max_winch_speed_mps: float = Field(0.12, gt=0.0, le=0.242, description="Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.")
     compliance_m_per_n: float = Field(0.001, ge=0.0, le=0.1, description="Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).")
     max_compliance_m: float = Field(0.15, ge=0.0, le=1.0, description="Largest length correction the compliance may make [m].")
     tension_limit_n: float = Field(150.0, gt=0.0, description="A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).")
