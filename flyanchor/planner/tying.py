@@ -84,7 +84,8 @@ class TyingPlanConfig(BaseModel):
     approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
     extra_turns: int = Field(1, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.")
-    seat_clearance_m: float = Field(0.12, gt=0.0, le=1.0, description="Once the tying flight has ended, the drone waits this far from the bar's surface (its centre, on the side where the flight ended) while the slack is wound in, so the wire between its last turn and the anchor (the tail) is slack when the wire comes taut and is reeled in (see seat_point_target) [m].")
+    seat_clearance_m: float = Field(0.06, gt=0.0, le=1.0, description="Once the tying flight has ended, the drone waits this far from the bar's surface (its centre) while the slack is wound in, so the wire between its last turn and the anchor (the tail) is slack when the wire comes taut and is reeled in (see seat_point_target) [m].")
+    seat_elevation_deg: float = Field(-30.0, ge=-90.0, le=90.0, description="Direction of the seat round the bar on its far side (-x), from the horizontal, + up [deg]: below it (< 0) the drone already hangs where it is when its motors go off, instead of dropping off the top of the bar and pulling the tail off it.")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
@@ -141,21 +142,20 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
 
 def seat_point_target(p_target_drone: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
     """Where the drone waits while its wire is tensioned (3,) [m; target frame], given where its tying
-    flight ended ``p_target_drone`` (3,) [m; target frame].
+    flight ended ``p_target_drone`` (3,) [m; target frame]: on the far side (-x) at
+    ``seat_elevation_deg`` round the axis, ``diameter/2 + seat_clearance_m`` from it, at the drone's
+    position along the bar (y).
 
-    The point keeps the drone's position along the bar (y) and its direction round the axis, at
-    ``diameter/2 + seat_clearance_m`` from the axis. A taut tail (the wire between the last turn and
-    the anchor) cannot be pulled back round the wrap — the capstan multiplies the drone's pull by
-    e^{μθ} — so the anchor would hang a whole tail below the bar; with the drone next to the bar the
-    tail is slack when the standing part comes taut, and the winch reels it in to the anchor.
+    A taut tail (the wire between the last turn and the anchor) cannot be pulled back round the
+    wrap — the capstan multiplies the drone's pull by e^{μθ} — so an anchor released where the flight
+    ended hangs a whole tail (≈ 0.3 m) below the bar. From the seat the tail is slack when the
+    standing part comes taut, and the winch reels it in until the drone is against the bar.
     """
     cfg = config if config is not None else TyingPlanConfig()
     p = check_vector("p_target_drone", p_target_drone, 3)
-    rho = float(np.hypot(p[0], p[2]))
-    if rho < 1e-6:
-        raise ValueError(f"p_target_drone lies on the bar axis: {p.tolist()}")
     r_seat = 0.5 * check_positive("diameter_m", diameter_m) + cfg.seat_clearance_m
-    return np.array([p[0] * r_seat / rho, p[1], p[2] * r_seat / rho])
+    e = math.radians(cfg.seat_elevation_deg)
+    return np.array([-r_seat * math.cos(e), p[1], r_seat * math.sin(e)])
 
 
 def seat_point_world(T_world_target: ArrayLike, p_world_drone: ArrayLike, diameter_m: float,
