@@ -353,7 +353,20 @@ class Wire:
 
     @_near_obstacles.setter
     def _near_obstacles(self, obstacles: list[Primitive]) -> None:
+        prev = getattr(self, "_near_list", None)
         self._near_list = obstacles
+        if prev is not None and len(prev) == len(obstacles):
+            changed = [o for o, (a, b) in enumerate(zip(obstacles, prev)) if a is not b]
+            if not changed:
+                return
+            if all(isinstance(obstacles[o], Box) and isinstance(prev[o], Box) for o in changed):
+                # only boxes moved (CubiX's box is new every physics step): update their rows
+                c, R, hs = self._box_c.copy(), self._box_R.copy(), self._box_h.copy()
+                for o in changed:
+                    b, k = obstacles[o], int(self._obs_index[o])
+                    c[k], R[k], hs[k] = b.center_world, b.R_world_box, b.half_size_m
+                self._box_c, self._box_R, self._box_h = c, R, hs
+                return
         # the same obstacles as arrays for wire_kernels.substep: kind and index per obstacle, in order
         caps: list[Capsule] = []
         boxes: list[Box] = []
@@ -565,32 +578,33 @@ class Wire:
         h = h_out / ns
         self._last_h = h
         self._near_obstacles = self._broadphase(pe1, pa1, h_out)
-        t_exit = 0.0
-        f_exit = np.zeros(3)
-        t_anchor = 0.0
-        f_anchor = np.zeros(3)
+        acc = np.zeros(8)  # end tensions and end forces summed over the substeps
         dpe = pe1 - pe0
         dpa = pa1 - pa0
-        hh = h * h
         for k in range(1, ns + 1):
             a = k / ns
             if L1 != L0:
                 self._set_paid_out(L0 + a * (L1 - L0))
-            self._substep(h, pe0 + a * dpe, None if free else pa0 + a * dpa, f_ext)
-            x = self._x
-            T0 = max(float(self._mu[0]), 0.0) / hh
-            Tn = max(float(self._mu[-1]), 0.0) / hh
-            d0 = x[1] - x[0]
-            dn = x[-2] - x[-1]
-            t_exit += T0
-            t_anchor += Tn
-            f_exit += T0 * d0 / max(math.sqrt(float(d0.dot(d0))), 1e-12)  # = np.linalg.norm(d0), bit for bit
-            f_anchor += Tn * dn / max(math.sqrt(float(dn.dot(dn))), 1e-12)
-        self.tension_at_exit_n = t_exit / ns
-        self.tension_at_anchor_n = t_anchor / ns
-        self.force_on_exit_world = f_exit / ns
-        self.force_on_anchor_world = f_anchor / ns
+            self._substep(h, pe0 + a * dpe, None if free else pa0 + a * dpa, f_ext, acc)
+        self.tension_at_exit_n = float(acc[0]) / ns
+        self.tension_at_anchor_n = float(acc[1]) / ns
+        self.force_on_exit_world = acc[2:5] / ns
+        self.force_on_anchor_world = acc[5:8] / ns
         self.time_s += h_out
+
+    def _accumulate_end_forces(self, acc: NDArray[np.float64], h: float) -> None:
+        """Add this substep's (``h`` [s]) exit and anchor segment tensions [N] and their pulls on the
+        exit and the anchor [N; world] to ``acc`` (8,) (the compiled substep does this in its kernel)."""
+        x = self._x
+        hh = h * h
+        T0 = max(float(self._mu[0]), 0.0) / hh
+        Tn = max(float(self._mu[-1]), 0.0) / hh
+        d0 = x[1] - x[0]
+        dn = x[-2] - x[-1]
+        acc[0] += T0
+        acc[1] += Tn
+        acc[2:5] += T0 * d0 / max(float(np.linalg.norm(d0)), 1e-12)
+        acc[5:8] += Tn * dn / max(float(np.linalg.norm(dn)), 1e-12)
 
     def _can_sleep(self, dt: float, pe1: NDArray[np.float64], pa1: NDArray[np.float64], dL: float, free: bool) -> bool:
         """Sleeping (as rigid-body engines do): a wire at rest whose two kinematic ends and paid-out
@@ -749,12 +763,15 @@ class Wire:
             self._kparams = cached
         return cached[1], cached[2]
 
-    def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64]) -> None:
+    def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64],
+                 end_acc: NDArray[np.float64]) -> None:
         """One XPBD substep of ``h`` [s] to exit ``pe`` and anchor ``pa`` (3,) [m] (None: free, driven
-        by ``f_ext`` (3,) [N]): compiled as one kernel, see :meth:`_substep_phases` for the steps."""
+        by ``f_ext`` (3,) [N]), adding its end forces to ``end_acc`` (8,) (:meth:`_accumulate_end_forces`):
+        compiled as one kernel, see :meth:`_substep_phases` for the steps."""
         inst = self.__dict__
         if not self.compiled_substep or any(name in inst for name in self._PHASES):
             self._substep_phases(h, pe, pa, f_ext)
+            self._accumulate_end_forces(end_acc, h)
             return
         N = len(self._x)
         stick = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
@@ -769,7 +786,7 @@ class Wire:
             self._x, self._v, self._w, self._m, self._rest, self._radius, self._mu, stick, lifted, self._sliding,
             self._free_anchor, h, pe, pe if pa is None else pa, f_ext, fp, ip, self._cap_a, self._cap_b, self._cap_ab,
             self._cap_ab2, self._cap_R, self._cap_radius, self._box_c, self._box_R, self._box_h, self._plane_n,
-            self._plane_d, self._obs_kind, self._obs_index)
+            self._plane_d, self._obs_kind, self._obs_index, end_acc)
         self._x = p
 
     def _substep_phases(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None,

@@ -14,7 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
 from numba import njit, objmode
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 
@@ -446,6 +449,26 @@ def broadphase_keep(x: NDArray[np.float64], v: NDArray[np.float64], pe1: NDArray
 # :func:`_dot3`), ``np.linalg.norm(v, axis=1)`` and ``.sum(axis=1)`` left to right, and the capstan
 # angle with numpy's own ``arccos`` and ``sum`` (:func:`_wrap_angle`).
 # --------------------------------------------------------------------------------------------------
+@intrinsic
+def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """a · b + c rounded once (LLVM ``llvm.fma.f64``: the FMA instruction, or libm's exact ``fma``)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        d = ir.DoubleType()
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(d, [d, d, d]), "llvm.fma.f64")
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def _norm3_blas(a0: float, a1: float, a2: float) -> float:
+    """|a| of a 3-vector as ``np.linalg.norm`` of a 1-D array computes it: √(a·a) with the BLAS
+    ``ddot`` of three terms, fma(a2, a2, fma(a1, a1, a0²))."""
+    return math.sqrt(_fma(a2, a2, _fma(a1, a1, a0 * a0)))
+
+
 @njit(cache=True, inline="always")
 def _dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
     """a · b of two 3-vectors summed as ``np.einsum("ij,ij->i", ...)`` sums three products: (a0 b0 + a2 b2) + a1 b1."""
@@ -1230,7 +1253,7 @@ def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float6
             cap_ab2: NDArray[np.float64], cap_R: NDArray[np.float64], cap_radius: NDArray[np.float64],
             box_c: NDArray[np.float64], box_R: NDArray[np.float64], box_h: NDArray[np.float64],
             plane_n: NDArray[np.float64], plane_d: NDArray[np.float64], obs_kind: NDArray[np.int64],
-            obs_idx: NDArray[np.int64]):
+            obs_idx: NDArray[np.int64], end_acc: NDArray[np.float64]):
     """One XPBD substep of :meth:`flyanchor.sim.wire.Wire._substep_phases` (same kernels in the same
     order): prediction, bar contacts, ``iterations`` × (chain solve, Coulomb passes, collisions),
     self-contact. ``v`` (N, 3) and ``mu`` (N-1,) are updated in place.
@@ -1244,7 +1267,9 @@ def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float6
     self-contact on (1/0), brute-force limit. Near capsules as in :func:`begin_capsule_contacts`
     (``cap_radius`` (K,) bar radius [m]); boxes ``box_c`` (B, 3), ``box_R`` (B, 3, 3), ``box_h``
     (B, 3); planes ``plane_n`` (P, 3), ``plane_d`` (P,); collision order ``obs_kind`` / ``obs_idx``
-    (O,) (kind code, index into its arrays).
+    (O,) (kind code, index into its arrays). ``end_acc`` (8,) sums over the substeps, in place: the
+    tensions of the exit and anchor segments [N], then their pulls on the exit (3,) and on the
+    anchor (3,) [N; world] (see :meth:`flyanchor.sim.wire.Wire._accumulate_end_forces`).
 
     Returns (p (N, 3) new positions, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N,
     dyn_contact, near_mask, sliding_new)."""
@@ -1300,6 +1325,21 @@ def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float6
     for i in range(N):
         for j in range(3):
             v[i, j] = (p[i, j] - x[i, j]) / h
+    hh = h * h
+    T0 = max(mu[0], 0.0) / hh
+    Tn = max(mu[N - 2], 0.0) / hh
+    end_acc[0] += T0
+    end_acc[1] += Tn
+    e0, e1, e2 = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
+    n0 = max(_norm3_blas(e0, e1, e2), 1e-12)
+    end_acc[2] += T0 * e0 / n0
+    end_acc[3] += T0 * e1 / n0
+    end_acc[4] += T0 * e2 / n0
+    e0, e1, e2 = p[N - 2, 0] - p[N - 1, 0], p[N - 2, 1] - p[N - 1, 1], p[N - 2, 2] - p[N - 1, 2]
+    n1 = max(_norm3_blas(e0, e1, e2), 1e-12)
+    end_acc[5] += Tn * e0 / n1
+    end_acc[6] += Tn * e1 / n1
+    end_acc[7] += Tn * e2 / n1
     return p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding_new
 
 __all__ = [
