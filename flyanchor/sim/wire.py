@@ -34,11 +34,19 @@ solve and contact forces compiled by numba: 251 nodes (2 cm), 1 wire ≈ 155–1
 0.3× real time, machine loaded.) Why
 still this choice: the variable rest length is a hard requirement (winding is how CubiX moves)
 and only the numpy rope has it; the flexcomp's speed does not help if every length change needs a
-recompile. Box / plane collisions and the broadphase are compiled too (``wire_kernels``; numpy
-references kept and compared by tests): ``flyanchor.bench.sim_benchmark`` (four_frames, 4 flying
-drones on wires, 30 Hz RGB-D) went from ≈ 0.33 to ≈ 0.44–0.46× real time. Still not real time; what
-is left in Python is the capsule-contact set-up, self-contact and the per-substep bookkeeping — next
-steps: compile those, or step all wires of a scene as one batched array.
+recompile. Box / plane collisions and the broadphase were compiled next (``flyanchor.bench.sim_benchmark``
+went from ≈ 0.33 to ≈ 0.44–0.46× real time), then the whole substep: :meth:`Wire._substep` is one
+numba kernel (``wire_kernels.substep``: prediction, bar-contact capture, chain solves, Coulomb and
+capstan passes, collisions, self-contact and hook, end forces); every phase keeps its numpy
+``_reference`` method and :meth:`Wire._substep_phases` runs them one by one. The kernels reproduce
+the numpy code bit for bit on x86-64 with AVX2 / AVX-512 (numpy's summation orders; the capstan
+angle through numpy's own ``arccos``), because a rope tied round a bar is chaotic: a 1e-13 m change of
+the start moves the tie flight's end state by centimetres and flips whether the crossing forms (the
+tie tests follow one such trajectory). Measured on this 2-core box under load (thread CPU time):
+four_frames physics 3.7 → ≈ 1.4 s per 3 simulated seconds, the tie judge's planned-wrap flight
+(84 nodes round a bar) 8.6–9.4 → 0.7 s. Left in Python per wire step: input checks, broadphase
+bookkeeping, the winch's node insertion / removal (``_set_paid_out``) and the kernel call itself
+(≈ 10 µs of argument passing per substep).
 
 Model
 -----
@@ -581,11 +589,19 @@ class Wire:
         acc = np.zeros(8)  # end tensions and end forces summed over the substeps
         dpe = pe1 - pe0
         dpa = pa1 - pa0
+        kernel = self._uses_substep_kernel()
+        if kernel:
+            fp, ip = self._kernel_params(h)
         for k in range(1, ns + 1):
             a = k / ns
             if L1 != L0:
                 self._set_paid_out(L0 + a * (L1 - L0))
-            self._substep(h, pe0 + a * dpe, None if free else pa0 + a * dpa, f_ext, acc)
+            pe, pa = pe0 + a * dpe, None if free else pa0 + a * dpa
+            if kernel:
+                self._substep_kernel(h, pe, pa, f_ext, acc, fp, ip)
+            else:
+                self._substep_phases(h, pe, pa, f_ext)
+                self._accumulate_end_forces(acc, h)
         self.tension_at_exit_n = float(acc[0]) / ns
         self.tension_at_anchor_n = float(acc[1]) / ns
         self.force_on_exit_world = acc[2:5] / ns
@@ -749,8 +765,14 @@ class Wire:
                                 "_collide_capsule", "_collide_box", "_collide_plane", "_self_contact",
                                 "_project_capsule_contacts", "_contact_forces")
 
-    def _kernel_params(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """The float and int parameter vectors of :func:`wire_kernels.substep` (cached per params object)."""
+    def _uses_substep_kernel(self) -> bool:
+        """Whether :meth:`_substep` runs the compiled kernel (see :attr:`compiled_substep`)."""
+        inst = self.__dict__
+        return self.compiled_substep and not any(name in inst for name in self._PHASES)
+
+    def _kernel_params(self, h: float) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The float and int parameter vectors of :func:`wire_kernels.substep` for substeps of ``h``
+        [s] (cached per params object; the damping factor set for ``h``)."""
         P = self.params
         cached = getattr(self, "_kparams", None)
         if cached is None or cached[0] is not P:
@@ -761,26 +783,32 @@ class Wire:
             ip = np.array([P.iterations, P.friction_passes, int(P.self_contact), self._SELF_CONTACT_BRUTE_MAX], dtype=np.int64)
             cached = (P, fp, ip, None)
             self._kparams = cached
-        return cached[1], cached[2]
+        fp = cached[1]
+        if cached[3] != h:
+            fp[1] = math.exp(-P.damping_per_s * h) if P.damping_per_s > 0 else 1.0
+            self._kparams = (P, fp, cached[2], h)
+        return fp, cached[2]
 
     def _substep(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64],
                  end_acc: NDArray[np.float64]) -> None:
         """One XPBD substep of ``h`` [s] to exit ``pe`` and anchor ``pa`` (3,) [m] (None: free, driven
         by ``f_ext`` (3,) [N]), adding its end forces to ``end_acc`` (8,) (:meth:`_accumulate_end_forces`):
         compiled as one kernel, see :meth:`_substep_phases` for the steps."""
-        inst = self.__dict__
-        if not self.compiled_substep or any(name in inst for name in self._PHASES):
+        if not self._uses_substep_kernel():
             self._substep_phases(h, pe, pa, f_ext)
             self._accumulate_end_forces(end_acc, h)
             return
+        fp, ip = self._kernel_params(h)
+        self._substep_kernel(h, pe, pa, f_ext, end_acc, fp, ip)
+
+    def _substep_kernel(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None, f_ext: NDArray[np.float64],
+                        end_acc: NDArray[np.float64], fp: NDArray[np.float64], ip: NDArray[np.int64]) -> None:
+        """:meth:`_substep` through :func:`wire_kernels.substep` with the parameters of :meth:`_kernel_params`."""
         N = len(self._x)
         stick = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
         lifted = self._lifted if len(self._lifted) == N else np.zeros(N, dtype=bool)
         if len(self._sliding) != N:
             self._sliding = np.zeros(N, dtype=bool)
-        P = self.params
-        fp, ip = self._kernel_params()
-        fp[1] = math.exp(-P.damping_per_s * h) if P.damping_per_s > 0 else 1.0
         (p, self._mu_prev, self._cmask, self._nu, self._ccap, self._wk, self._stick, self._lifted, self._slid,
          self._contact_N, self._dyn_contact, self._near_mask, self._sliding) = substep(
             self._x, self._v, self._w, self._m, self._rest, self._radius, self._mu, stick, lifted, self._sliding,

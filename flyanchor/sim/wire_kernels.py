@@ -1,13 +1,15 @@
-"""Compiled inner loops of the wire (numba): the chain solve, the bar contact forces, the box /
-plane collisions and the obstacle broadphase of :class:`flyanchor.sim.wire.Wire`.
+"""Compiled inner loops of the wire (numba): the whole XPBD substep of :class:`flyanchor.sim.wire.Wire`
+(:func:`substep`) and its phases — prediction, bar-contact capture / projection, the chain solve,
+the bar contact forces with Coulomb / capstan friction, the capsule, box and plane collisions,
+self-contact and the hook — and the obstacle broadphase.
 
-The numpy versions of the same steps (``Wire._solve_chain_reference``, ``_contact_forces_reference``,
-``_collide_box_reference``, ``_collide_plane_reference``) are the readable references;
-``tests/test_sim_wire.py`` checks that both give the same results. The kernels are compiled on
-first use and cached next to this file (``cache=True``).
+The numpy versions of the same steps (``Wire._*_reference``) are the readable references;
+``tests/test_sim_wire.py`` and ``tests/test_sim_wire_kernels.py`` check that both give the same
+results (bit for bit where numpy sums with AVX2 / AVX-512, see the section on capsule contacts).
+The kernels are compiled on first use and cached next to this file (``cache=True``; a cold compile
+of all of them takes ≈ 20 s of CPU).
 
-Shapes: N nodes, N-1 segments. Units SI; positions [m; world].
-"""
+Shapes: N nodes, N-1 segments. Units SI; positions [m; world]."""
 
 from __future__ import annotations
 
