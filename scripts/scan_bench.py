@@ -110,6 +110,46 @@ class _TapDetector:
         return dets
 
 
+class _FalseBoxes:
+    """Delegates to a detector and adds ``n`` persistent false bar / branch boxes (stress test).
+
+    A weak detector's false positives on a static scene come back in every frame at the same place: the
+    boxes are drawn once (seeded; long side 60–300 px, short side 8–40 px, mostly wide, label bar or
+    branch, score 0.3) and each frame only jitters their edges by ``jitter_px`` [px] (Gaussian σ).
+    """
+
+    def __init__(self, detector: Any, n: int, seed: int, width: int, height: int, jitter_px: float = 2.0) -> None:
+        self._detector, self._rng, self._jitter = detector, np.random.default_rng(10_000 + seed), jitter_px
+        self._w, self._h = width, height
+        self.boxes: list[tuple[NDArray[np.float64], str]] = []
+        for _ in range(n):
+            long, short = self._rng.uniform(60.0, 300.0), self._rng.uniform(8.0, 40.0)
+            bw, bh = (long, short) if self._rng.random() < 0.8 else (short, long)
+            x1, y1 = self._rng.uniform(5.0, width - bw - 5.0), self._rng.uniform(5.0, height - bh - 5.0)
+            self.boxes.append((np.array([x1, y1, x1 + bw, y1 + bh]), str(self._rng.choice(["bar", "branch"]))))
+
+    def detect(self, rgb: NDArray[np.uint8]) -> list[Detection]:
+        out = list(self._detector.detect(rgb))
+        for box, label in self.boxes:
+            b = box + self._rng.normal(0.0, self._jitter, 4)
+            b[0::2] = np.clip(b[0::2], 0.0, self._w)
+            b[1::2] = np.clip(b[1::2], 0.0, self._h)
+            if b[2] - b[0] >= 2.0 and b[3] - b[1] >= 2.0:
+                out.append(Detection(tuple(float(v) for v in b), label, 0.3))  # type: ignore[arg-type]
+        return out
+
+
+def paper_config(stack: StackConfig) -> StackConfig:
+    """``stack`` with the recognition / association of the paper (and of this stack before the scan bench):
+    nearest cluster of every box, no diameter / plane-profile / isolation checks, no axis gate and strict labels
+    in the association."""
+    rec = stack.recognition.model_copy(update={"cluster_selection": "nearest", "min_diameter_m": 1e-6,
+                                                "max_diameter_m": 1e6, "max_cylinder_line_rms_ratio": None,
+                                                "max_connected_outside_fraction": None})
+    targets = stack.targets.model_copy(update={"c_axis_deg": None, "label_association": "strict"})
+    return stack.model_copy(update={"recognition": rec, "targets": targets})
+
+
 class _TapTargets:
     """Delegates to the runner's :class:`TargetsManager`; remembers which id each observation went to."""
 
@@ -208,8 +248,12 @@ def _diagnose_points(frames: list[Any], detections: list[list[Detection]], truth
 
 
 def run_scan(scene: str, seed: int, detector: str, stack: StackConfig, *, spurious_m: float = 0.10,
-             diagnose: bool = False, yolo: Any = None) -> dict[str, Any]:
-    """Build the world of ``scene`` / ``seed``, run the scan phase only and score it (see the module docstring)."""
+             diagnose: bool = False, yolo: Any = None, oracle: Any = None, false_boxes: int = 0) -> dict[str, Any]:
+    """Build the world of ``scene`` / ``seed``, run the scan phase only and score it (see the module docstring).
+
+    ``oracle``: an :class:`~flyanchor.detector.oracle.OracleConfig` (degraded boxes) for ``detector='oracle'``;
+    ``false_boxes``: persistent false boxes added to every frame (:class:`_FalseBoxes`).
+    """
     from flyanchor.mission.rig import SimRig
     from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
     from flyanchor.sim.world import SimWorld
@@ -223,9 +267,12 @@ def run_scan(scene: str, seed: int, detector: str, stack: StackConfig, *, spurio
         if detector == "oracle":
             from flyanchor.detector.oracle import OracleDetector
 
-            base = OracleDetector.from_scene(world.camera, world.data, world.index)
+            cfg = None if oracle is None else oracle.model_copy(update={"seed": seed})
+            base = OracleDetector.from_scene(world.camera, world.data, world.index, cfg)
         else:
             base = yolo
+        if false_boxes:
+            base = _FalseBoxes(base, false_boxes, seed, world.camera.intrinsics.width, world.camera.intrinsics.height)
         tap_det = _TapDetector(base)
         aims = [(2.0, 0.0, 1.4), (-2.0, 0.0, 1.4)] if len(world.drones) > 2 else [(2.0, 0.0, 1.4)]
         runner = MissionRunner(rig, tap_det, stack, MissionConfig(scan_aims_cubix=aims))
@@ -294,11 +341,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spurious-m", type=float, default=0.10,
                     help="a converged target farther than this from every truth axis segment is spurious [m]")
     ap.add_argument("--diagnose", action="store_true", help="record every box of every scan frame")
+    ap.add_argument("--paper", action="store_true",
+                    help="baseline: the paper's recognition / association (nearest cluster, no cylinder checks, no axis gate)")
+    ap.add_argument("--oracle-jitter", type=float, default=0.0, help="oracle: σ of box-edge noise as a fraction of the box size [-]")
+    ap.add_argument("--oracle-jitter-px", type=float, default=0.0, help="oracle: σ of box-edge noise [px]")
+    ap.add_argument("--oracle-miss", type=float, default=0.0, help="oracle: probability that an object is not reported [-]")
+    ap.add_argument("--false-boxes", type=int, default=0, help="persistent false bar / branch boxes added to every frame")
     ap.add_argument("--out", default=None, help="JSON output (default: stdout)")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.first_seed < 0:
         raise SystemExit(f"--seeds must be >= 1 and --first-seed >= 0, got {a.seeds}, {a.first_seed}")
     stack = load_stack_config(a.config)
+    if a.paper:
+        stack = paper_config(stack)
+    oracle = None
+    if a.oracle_jitter or a.oracle_jitter_px or a.oracle_miss:
+        from flyanchor.detector.oracle import OracleConfig
+
+        oracle = OracleConfig(jitter_frac=a.oracle_jitter, jitter_px=a.oracle_jitter_px, miss_prob=a.oracle_miss)
     yolo = None
     if a.detector == "yolo":
         from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
@@ -306,12 +366,15 @@ def main(argv: list[str] | None = None) -> int:
         yolo = YoloOnnxDetector(default_model_path())
     runs = []
     for seed in range(a.first_seed, a.first_seed + a.seeds):
-        r = run_scan(a.scene, seed, a.detector, stack, spurious_m=a.spurious_m, diagnose=a.diagnose, yolo=yolo)
+        r = run_scan(a.scene, seed, a.detector, stack, spurious_m=a.spurious_m, diagnose=a.diagnose, yolo=yolo,
+                     oracle=oracle, false_boxes=a.false_boxes)
         runs.append(r)
         print(f"seed {seed}: {r['n_true_positive']} TP, {r['n_spurious']} spurious ({r['n_spurious_usable']} usable), "
               f"missed {r['missed_targets']} of the targets, usable_ok={r['usable_ok']}, {r['wall_time_s']} s",
               file=sys.stderr)
-    report = {"scene": a.scene, "detector": a.detector, "config": a.config, "spurious_m": a.spurious_m,
+    report = {"scene": a.scene, "detector": a.detector, "config": a.config, "paper": a.paper,
+              "oracle": None if oracle is None else oracle.model_dump(), "false_boxes": a.false_boxes,
+              "spurious_m": a.spurious_m,
               "summary": summarise(runs), "runs": runs}
     text = json.dumps(report, indent=1)
     if a.out:

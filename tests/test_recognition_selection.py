@@ -16,12 +16,14 @@ from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import distance_to_line, look_at_camera
 from flyanchor.recognition import CameraIntrinsics, Detection, RecognitionConfig, Rejected, TargetObservation, recognise_targets
-from flyanchor.recognition.pipeline import box_coverage
+from flyanchor.recognition.pipeline import box_coverage, connected_outside_fraction
 from flyanchor.recognition.target_frame import estimate_target_frame
 from flyanchor.synthetic.raycast import Box, Cylinder, Plane, Sphere, instance_bbox, render_depth
 
 K = CameraIntrinsics.from_fov()
-NEAREST = RecognitionConfig(cluster_selection="nearest")
+#: The paper's rule: nearest cluster, none of the plausibility checks.
+NEAREST = RecognitionConfig(cluster_selection="nearest", min_diameter_m=1e-6, max_diameter_m=1e6,
+                            max_cylinder_line_rms_ratio=None, max_connected_outside_fraction=None)
 COVERAGE = RecognitionConfig()  # the default
 
 
@@ -89,15 +91,19 @@ def test_crossing_limb_in_front_loses_to_the_boxed_limb() -> None:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_false_box_on_a_bare_wall_is_not_a_cylinder(seed: int) -> None:
     """A detector box on a wall (YOLO on the cliff face): its strip has a straight depth profile and is
-    rejected; without the check it would be a plausible 'bar' (the failure the check prevents)."""
+    rejected; without the checks it would be a plausible 'bar' (the failure they prevent). The isolation
+    check alone also rejects it."""
     T = look_at_camera([0.0, 0.0, 0.6], [1.5, 0.3, 0.4])
     render = render_depth(K, T, [Plane((1.5, 0.0, 0.0), (-1.0, 0.0, 0.0)), Plane()], rng=seed)
     box = (250.0, 300.0, 600.0, 330.0)
     assert (render.instance_id[300:330, 250:600] == 1).mean() > 0.9  # the box sees the wall only
     ob = _recognise(render.depth_m, box, T, COVERAGE)
     assert isinstance(ob, Rejected) and "not a cylinder" in ob.reason, ob
-    unchecked = _recognise(render.depth_m, box, T, RecognitionConfig(max_cylinder_line_rms_ratio=None))
+    unchecked = _recognise(render.depth_m, box, T, RecognitionConfig(max_cylinder_line_rms_ratio=None,
+                                                                      max_connected_outside_fraction=None))
     assert isinstance(unchecked, TargetObservation)
+    other_check = _recognise(render.depth_m, box, T, RecognitionConfig(max_cylinder_line_rms_ratio=None))
+    assert isinstance(other_check, Rejected) and "continues past the box" in other_check.reason
 
 
 @pytest.mark.parametrize(("distance", "radius"), [(1.0, 0.01), (2.0, 0.02), (3.5, 0.045), (5.0, 0.03)])
@@ -191,3 +197,48 @@ def test_segment_candidates_are_the_nearest_clusters_first() -> None:
     assert list(many.candidate_distances_m) == sorted(many.candidate_distances_m)
     for pts, x_truth in zip(many.candidates, (1.5, 2.0, 2.5)):
         assert abs(float(np.median(pts[:, 0])) - x_truth) < 0.05
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_thin_false_box_on_a_wall_is_a_strip_of_a_larger_surface(seed: int) -> None:
+    """A thin false box on a wall (8 px tall at 1.5 m: too thin for the depth profile to tell a plane from a
+    bar): the wall goes on just outside the box, so it is rejected; a real bar 0.2 m in front of the same
+    wall, boxed the same way, is kept (the wall outside its box is 0.2 m behind it)."""
+    T = look_at_camera([0.0, 0.0, 0.6], [1.5, 0.0, 0.6])
+    wall = Plane((1.5, 0.0, 0.0), (-1.0, 0.0, 0.0))
+    render = render_depth(K, T, [wall, Plane()], rng=seed)
+    box = (300.0, 236.0, 550.0, 244.0)
+    ob = _recognise(render.depth_m, box, T, COVERAGE)
+    assert isinstance(ob, Rejected) and "continues past the box" in ob.reason, ob
+    unchecked = _recognise(render.depth_m, box, T, RecognitionConfig(max_connected_outside_fraction=None))
+    assert isinstance(unchecked, TargetObservation)  # the failure the check prevents
+    p0, p1 = np.array([1.3, -0.5, 0.6]), np.array([1.3, 0.5, 0.6])
+    render = render_depth(K, T, [Cylinder(tuple(p0), tuple(p1), 0.015), wall, Plane()], rng=seed)
+    ob = _recognise(render.depth_m, instance_bbox(render.instance_id, 1), T, COVERAGE)
+    assert isinstance(ob, TargetObservation), ob
+    assert distance_to_line(ob.p_world, p0, p1) < 0.01
+
+
+def test_false_box_across_a_trunk_is_rejected_and_a_branch_off_it_is_not() -> None:
+    """A wide false box across a vertical trunk (the trunk goes on above and below it) vs the box of a
+    branch leaving the trunk (only its root touches the trunk, at the box's end)."""
+    T = look_at_camera([0.0, 0.0, 1.0], [2.5, 0.0, 1.2])
+    trunk = Cylinder((2.6, 0.0, 0.0), (2.6, 0.0, 4.0), 0.13)
+    branch = Cylinder((2.55, -0.1, 1.5), (2.3, -1.0, 1.55), 0.04)
+    render = render_depth(K, T, [trunk, branch, Plane()], rng=0)
+    u_trunk = K.fx * 0.0 / 2.6 + K.cx
+    box = (u_trunk - 60.0, 300.0, u_trunk + 60.0, 325.0)
+    assert (render.instance_id[300:325, int(u_trunk) - 20:int(u_trunk) + 20] == 1).all()
+    ob = _recognise(render.depth_m, box, T, COVERAGE)
+    assert isinstance(ob, Rejected), ob
+    ob = _recognise(render.depth_m, instance_bbox(render.instance_id, 2), T, COVERAGE)
+    assert isinstance(ob, TargetObservation), ob
+    assert distance_to_line(ob.p_world, np.array([2.55, -0.1, 1.5]), np.array([2.3, -1.0, 1.55])) < 0.02
+
+
+def test_connected_outside_fraction() -> None:
+    cluster = np.column_stack([np.zeros(11), np.linspace(0.0, 1.0, 11), np.zeros(11)])
+    near = np.array([[0.0, 0.5, 0.02], [0.0, 0.5, 0.5], [0.0, 2.0, 0.0], [0.01, 1.01, 0.0]])
+    assert connected_outside_fraction(cluster, near, 0.03) == pytest.approx(0.5)
+    assert connected_outside_fraction(cluster, np.empty((0, 3)), 0.03) == 0.0
+    assert connected_outside_fraction(np.empty((0, 3)), near, 0.03) == 0.0

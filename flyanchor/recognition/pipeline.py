@@ -16,7 +16,10 @@ the (shrunk) box along its long side, up to occlusion gaps, while an intruder sp
 it. ``"coverage"`` (default) therefore fits a target frame to each of the nearest
 ``max_candidate_clusters`` clusters and keeps those that pass the cylinder checks (points, dominant
 axis, tilt, ``min_diameter_m`` ≤ diameter ≤ ``max_diameter_m``, and a depth profile across the axis
-curved like a cylinder rather than straight like a strip of a wall: ``max_cylinder_line_rms_ratio``).
+curved like a cylinder rather than straight like a strip of a wall: ``max_cylinder_line_rms_ratio``;
+and a cluster that ends inside the box: the surface just outside the box's long sides must not join it,
+``max_connected_outside_fraction`` — a false box on a wall, the ground or a trunk cuts a strip out of
+a larger surface).
 It measures each one's *coverage* = pixel extent along the box's long side / that side of the
 shrunk box [-] and takes the nearest of those within ``coverage_tolerance`` of the best coverage (so
 a bar still wins over a wall that spans the box behind it); a box whose best coverage is below
@@ -25,16 +28,18 @@ a bar still wins over a wall that spans the box behind it); a box whose best cov
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import Executor, ThreadPoolExecutor
 from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.spatial import cKDTree
 
 from flyanchor.recognition.anchor_observation import AnchorObservation, _estimate_anchor_position
 from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.recognition.cloud import check_depth_image
+from flyanchor.recognition.cloud import backproject_window, check_depth_image
 from flyanchor.recognition.detection import Detection, check_box
 from flyanchor.recognition.segment import BoxSegment, start_segment_boxes
 from flyanchor.recognition.target_frame import UP_WORLD_UNIT, Rejected, TargetObservation, _estimate_target_frame
@@ -69,6 +74,9 @@ class RecognitionConfig(BaseModel):
     coverage_tolerance: float = Field(0.15, ge=0.0, le=1.0, description="'coverage' selection: clusters whose coverage is within this of the best plausible one compete, the nearest wins [-]")
     min_diameter_m: float = Field(0.008, gt=0.0, allow_inf_nan=False, description="recognised target cylinders thinner than this are rejected [m]")
     max_diameter_m: float = Field(0.25, gt=0.0, allow_inf_nan=False, description="recognised target cylinders thicker than this are rejected [m] (a strip of a wall or the ground seen across a box)")
+    max_connected_outside_fraction: float | None = Field(0.3, ge=0.0, le=1.0, description="a target cluster is rejected when, in each of the two bands just outside its box's long sides (along the middle of the box), more than this fraction of the valid depth pixels join it (lie within cluster_tolerance_m plus the band's offset in pixels at its depth): the surface goes on past the box (a strip of a wall, the ground or a trunk cut out by a false box), a bar does not [-]; null = no check")
+    outside_band_gap_px: int = Field(3, ge=1, le=50, description="gap between a target box's long side and the band just outside it checked by max_connected_outside_fraction (at least this, at least a quarter of the box's short side) [px]")
+    outside_band_px: int = Field(3, ge=1, le=50, description="thickness of each band checked by max_connected_outside_fraction [px]")
     max_cylinder_line_rms_ratio: float | None = Field(1.5, ge=1.0, allow_inf_nan=False, description="a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; measured on D455-noise renders: real bars and branches <= 1.3, wall / ground strips >= 2.1; null = no check")
 
     @model_validator(mode="after")
@@ -168,11 +176,12 @@ def _start_targets(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, int
     n_candidates = config.max_candidate_clusters if config.cluster_selection == "coverage" else 1
     finish_segments = _start_segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets],
                                      config, scale, executor, offload_whole, split, n_candidates)
-    return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config)
+    return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config, arr, scale)
 
 
 def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsics: CameraIntrinsics,
-                    T: NDArray[np.float64], config: RecognitionConfig) -> list[TargetObservation | Rejected]:
+                    T: NDArray[np.float64], config: RecognitionConfig, depth: NDArray | None = None,
+                    depth_scale: float | None = None) -> list[TargetObservation | Rejected]:
     p_camera = T[:3, 3]
     out: list[TargetObservation | Rejected] = []
     margin = config.border_margin_px
@@ -185,11 +194,70 @@ def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsic
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
             continue
+        outside = _outside_bands(depth, depth_scale, det, seg.window, intrinsics, T, config)
         if config.cluster_selection == "nearest":
-            out.append(_plausible_frame(seg.points_world, det.label, intrinsics, T, config))
+            ob = _plausible_frame(seg.points_world, det.label, intrinsics, T, config)
+            out.append(_check_isolated(ob, seg.points_world, outside, intrinsics, T, config))
         else:
-            out.append(_select_by_coverage(seg, det, intrinsics, T, config))
+            out.append(_select_by_coverage(seg, det, intrinsics, T, config, outside))
     return out
+
+
+def _outside_bands(depth: NDArray | None, depth_scale: float | None, det: Detection, window: tuple[int, int, int, int],
+                   intrinsics: CameraIntrinsics, T: NDArray[np.float64], config: RecognitionConfig,
+                   ) -> tuple[list[NDArray[np.float64]], int] | None:
+    """Points (N_k, 3) [m; world] of the valid depth pixels in each of the two bands just outside ``det``'s long
+    sides, over the shrunk ``window``'s extent along them, and the bands' outer offset from the box [px]
+    (see ``max_connected_outside_fraction``); None = no check."""
+    if depth is None or config.max_connected_outside_fraction is None:
+        return None
+    x1, y1, x2, y2 = det.box_xyxy
+    u0, v0, u1, v1 = window
+    wide = (x2 - x1) >= (y2 - y1)
+    gap = max(config.outside_band_gap_px, int(math.ceil(0.25 * min(x2 - x1, y2 - y1))))
+    t = config.outside_band_px
+    lo_edge, hi_edge, limit = (y1, y2, intrinsics.height) if wide else (x1, x2, intrinsics.width)
+    bands = []
+    for a, b in ((math.floor(lo_edge) - gap - t, math.floor(lo_edge) - gap), (math.ceil(hi_edge) + gap, math.ceil(hi_edge) + gap + t)):
+        a, b = max(a, 0), min(b, limit)
+        if b > a:
+            w = (u0, a, u1, b) if wide else (a, v0, b, v1)
+            pts = backproject_window(depth, intrinsics, w, depth_scale=depth_scale, min_range_m=config.min_range_m,
+                                     max_range_m=config.max_range_m)
+            bands.append(pts @ T[:3, :3].T + T[:3, 3])
+    return bands, gap + t
+
+
+def connected_outside_fraction(points_world: NDArray[np.float64], outside_world: NDArray[np.float64], tol_m: float) -> float:
+    """Fraction [-] of ``outside_world`` (M, 3) [m] within ``tol_m`` [m] of some point of ``points_world`` (N, 3)
+    [m; same frame] (0 when there are none): how much of the surface just outside a box joins the cluster."""
+    if outside_world.shape[0] == 0 or points_world.shape[0] == 0:
+        return 0.0
+    d, _ = cKDTree(points_world).query(outside_world, k=1, distance_upper_bound=tol_m)
+    return float(np.count_nonzero(np.isfinite(d))) / float(outside_world.shape[0])
+
+
+def _check_isolated(ob: TargetObservation | Rejected, pts: NDArray[np.float64],
+                    outside: tuple[list[NDArray[np.float64]], int] | None, intrinsics: CameraIntrinsics,
+                    T: NDArray[np.float64], config: RecognitionConfig) -> TargetObservation | Rejected:
+    """``ob``, or Rejected when its cluster continues past *both* long sides of the box
+    (``max_connected_outside_fraction``). A band joins the cluster when its points lie within
+    ``cluster_tolerance_m`` + the band's offset from the box [px] × the pixel footprint at the cluster of it.
+    Both sides, because a box cut a little too tight on one side (detector jitter) lets a real bar
+    reach into one band; a false box on a larger surface has it on both."""
+    if isinstance(ob, Rejected) or outside is None or config.max_connected_outside_fraction is None:
+        return ob
+    bands, offset_px = outside
+    if not bands:
+        return ob
+    z = float(np.mean((pts - T[:3, 3]) @ T[:3, 2]))
+    tol = config.cluster_tolerance_m + offset_px * intrinsics.pixel_footprint_m(max(z, 0.0))
+    fracs = [connected_outside_fraction(pts, b, tol) for b in bands]
+    if min(fracs) > config.max_connected_outside_fraction:
+        return Rejected(f"the surface continues past the box: {min(fracs):.2f} of the depth just outside each long side "
+                        f"joins the cluster > max_connected_outside_fraction={config.max_connected_outside_fraction} "
+                        f"(a strip of a larger surface, not a bar)", ob.label, ob.n_points)
+    return ob
 
 
 def _plausible_frame(pts: NDArray[np.float64], label: str, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
@@ -239,7 +307,8 @@ def box_coverage(points_world: NDArray[np.float64], window: tuple[int, int, int,
 
 
 def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
-                        config: RecognitionConfig) -> TargetObservation | Rejected:
+                        config: RecognitionConfig, outside: tuple[list[NDArray[np.float64]], int] | None = None,
+                        ) -> TargetObservation | Rejected:
     """The ``"coverage"`` rule of the module docstring over ``seg.candidates`` (nearest first)."""
     label = det.label
     x1, y1, x2, y2 = det.box_xyxy
@@ -247,7 +316,7 @@ def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntri
     plausible: list[tuple[float, TargetObservation]] = []
     first_reason: Rejected | None = None
     for pts in seg.candidates:
-        ob = _plausible_frame(pts, label, intrinsics, T, config)
+        ob = _check_isolated(_plausible_frame(pts, label, intrinsics, T, config), pts, outside, intrinsics, T, config)
         if isinstance(ob, Rejected):
             first_reason = first_reason or ob
             continue
