@@ -97,7 +97,7 @@ def test_observation_within_c_target_updates_nearest() -> None:
 
 
 def test_label_mismatch_registers_new_target() -> None:
-    mgr = TargetsManager()
+    mgr = TargetsManager(TargetsConfig(label_association="strict"))
     a = mgr.observe_frame(TRUTH_P, TRUTH_R.as_quat(), label="bar")
     b = mgr.observe_frame(TRUTH_P + 0.01, TRUTH_R.as_quat(), label="branch")
     assert a != b
@@ -269,3 +269,36 @@ def test_axis_gate_validation() -> None:
     with pytest.raises(ValidationError):
         TargetsConfig(c_axis_deg=120.0)
     assert TargetsConfig(c_axis_deg=None).c_axis_deg is None
+
+
+def test_label_vote_keeps_one_target_per_bar_and_takes_the_majority_label() -> None:
+    """A weak detector calling the same bar 'branch' in 3 of 10 frames: one target labelled 'bar' (strict
+    labels would register a duplicate converged 'branch' target on the same bar)."""
+    rng = np.random.default_rng(5)
+    labels = ["bar", "branch", "bar", "bar", "branch", "bar", "bar", "branch", "bar", "bar"]
+
+    def scan(mgr: TargetsManager) -> None:
+        for lab in labels * 2:
+            mgr.observe(_noisy_obs(rng, TRUTH_P, TRUTH_R, sigma_p=0.01, sigma_r=0.02, label=lab))
+            mgr.predict(0.1)
+
+    vote = TargetsManager()
+    scan(vote)
+    (t,) = vote.targets
+    assert t.label == "bar" and t.n_obs == 20 and t.converged
+    assert np.linalg.norm(t.p_world - TRUTH_P) < 0.01
+    strict = TargetsManager(TargetsConfig(label_association="strict"))
+    scan(strict)
+    assert sorted(x.label for x in strict.targets) == ["bar", "branch"]
+    assert all(x.converged for x in strict.targets)  # the duplicate the vote avoids
+
+
+def test_label_vote_tie_keeps_the_first_label_and_unlabelled_observations_do_not_vote() -> None:
+    mgr = TargetsManager()
+    mgr.observe_frame(TRUTH_P, TRUTH_R.as_quat(), label=None)
+    assert mgr.get(0).label is None
+    mgr.observe_frame(TRUTH_P, TRUTH_R.as_quat(), label="branch")
+    mgr.observe_frame(TRUTH_P, TRUTH_R.as_quat(), label="bar")
+    assert mgr.get(0).label == "branch" and len(mgr) == 1
+    mgr.observe_frame(TRUTH_P, TRUTH_R.as_quat(), label="bar")
+    assert mgr.get(0).label == "bar"

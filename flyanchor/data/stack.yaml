@@ -33,6 +33,9 @@ recognition:
   coverage_tolerance: 0.15  # 'coverage' selection: clusters whose coverage is within this of the best plausible one compete, the nearest wins [-]
   min_diameter_m: 0.008  # recognised target cylinders thinner than this are rejected [m]
   max_diameter_m: 0.25  # recognised target cylinders thicker than this are rejected [m] (a strip of a wall or the ground seen across a box)
+  max_connected_outside_fraction: 0.3  # a target cluster is rejected when, in each of the two bands just outside its box's long sides (along the middle of the box), more than this fraction of the valid depth pixels join it (lie within cluster_tolerance_m plus the band's offset in pixels at its depth): the surface goes on past the box (a strip of a wall, the ground or a trunk cut out by a false box), a bar does not [-]; null = no check
+  outside_band_gap_px: 3  # gap between a target box's long side and the band just outside it checked by max_connected_outside_fraction (at least this, at least a quarter of the box's short side) [px]
+  outside_band_px: 3  # thickness of each band checked by max_connected_outside_fraction [px]
   max_cylinder_line_rms_ratio: 1.5  # a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; measured on D455-noise renders: real bars and branches <= 1.3, wall / ground strips >= 2.1; null = no check
 # targets manager (Kalman filter per target)
 targets:
@@ -47,6 +50,7 @@ targets:
   converged_rotation_trace_rad2: 0.01  # ... and trace(P_rotation) [rad²] is at most this ...
   converged_min_observations: 5  # ... and it has been observed at least this many times.
   c_axis_deg: 20.0  # Association gate on the axis [deg]: an observation whose axis (target y, as a line) is farther than this from a known target's axis does not update it; null = no gate (the paper).
+  label_association: vote  # 'strict': an observation only updates a target of the same label (when both are known); 'vote': labels do not gate association (position and axis do) and a target's label is its observations' most frequent one, so a detector's label flips cannot register duplicate targets on one bar.
   association: axis  # How c_target is measured: 'point' = distance between frame origins (the paper); 'axis' = distance to the known target's axis segment (its visible length along y), so a partly visible piece of a long bar is not registered as a new target.
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
 # tying trajectory planner

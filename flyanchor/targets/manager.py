@@ -23,8 +23,12 @@ grows the covariance by ``Q · dt``.
 
 Association: an observation updates the nearest known target whose position is within
 ``c_target_m``, whose axis (target y) is within ``c_axis_deg`` of the observed one (as lines: a twin's
-flipped y counts as the same axis) and whose label is compatible (labels must be equal when both are
-known); otherwise a new target is registered with the next integer id. The axis gate keeps two
+flipped y counts as the same axis) and, with ``label_association="strict"``, whose label is compatible
+(labels must be equal when both are known); otherwise a new target is registered with the next integer
+id. With ``label_association="vote"`` (default) the detector's label does not gate association — a weak
+detector that calls a bar "branch" in some boxes would otherwise register a second, duplicate target on
+the same bar (two drones could then be sent to it) — and a target's label is the one most of its
+observations carried. The axis gate keeps two
 bars or branches that meet (limbs leaving a trunk side by side, a bar and its post) from being
 merged into one filter whose frame lies between them (measured with ``scripts/scan_bench.py`` on
 the tree scene: a target limb and the limb below it, 36° apart and within 0.3 m of each other at
@@ -103,6 +107,11 @@ class TargetsConfig(BaseModel):
     c_axis_deg: float | None = Field(
         20.0, gt=0.0, le=90.0, description="Association gate on the axis [deg]: an observation whose axis (target y, "
         "as a line) is farther than this from a known target's axis does not update it; null = no gate (the paper)."
+    )
+    label_association: Literal["strict", "vote"] = Field(
+        "vote", description="'strict': an observation only updates a target of the same label (when both are known); "
+        "'vote': labels do not gate association (position and axis do) and a target's label is its observations' "
+        "most frequent one, so a detector's label flips cannot register duplicate targets on one bar."
     )
     association: Literal["point", "axis"] = Field(
         "axis", description="How c_target is measured: 'point' = distance between frame origins (the paper); "
@@ -206,7 +215,7 @@ class TargetFilter:
     def __init__(self, target_id: int, obs: TargetObservation, config: TargetsConfig) -> None:
         self.id = int(target_id)
         self.config = config
-        self.label: str | None = obs.label
+        self._label_counts: dict[str, int] = {}
         self.p_world: NDArray[np.float64] = np.array(obs.p_world, dtype=np.float64)
         self.R_world_target: Rotation = Rotation.from_quat(obs.q_world_xyzw)
         self.P: NDArray[np.float64] = np.diag(
@@ -232,8 +241,15 @@ class TargetFilter:
             self.visible_length_m = (
                 obs.visible_length_m if self.visible_length_m is None else max(self.visible_length_m, obs.visible_length_m)
             )
-        if self.label is None and obs.label is not None:
-            self.label = obs.label
+        if obs.label is not None:
+            self._label_counts[obs.label] = self._label_counts.get(obs.label, 0) + 1
+
+    @property
+    def label(self) -> str | None:
+        """The most frequent observed label (ties: the first seen), or None if no observation had one."""
+        if not self._label_counts:
+            return None
+        return max(self._label_counts, key=lambda k: self._label_counts[k])  # dicts keep insertion order
 
     @property
     def diameter_m(self) -> float | None:
@@ -251,7 +267,10 @@ class TargetFilter:
         )
 
     def compatible(self, label: str | None) -> bool:
-        """Whether an observation with ``label`` may update this target (labels equal when both known)."""
+        """Whether an observation with ``label`` may update this target: always with
+        ``label_association="vote"``, else when the labels are equal or one is unknown."""
+        if self.config.label_association == "vote":
+            return True
         return label is None or self.label is None or label == self.label
 
     # -- filter ----------------------------------------------------------------------------------
