@@ -330,11 +330,12 @@ class MissionRunner:
 
         self._until("tying", lambda: all(finished(a) for a in side), side)
         for a in side:
-            # tensioning: the drone moves in to its seat next to the bar and holds there while the
-            # slack is wound in, so its tail is slack when the wire comes taut and is reeled in
+            # tensioning: the drone moves in to its seat next to the bar, beside the crossing (the first
+            # pass's y, where the tie point is: the crossing grips the tail there when the wire comes
+            # taut, so the tail left is the seat's distance), and holds there while the slack is wound in
             a.state = "tension"
             t = est[a.target_id]
-            a.p_hold_world = seat_point_world(t.T_world_target, a.ekf.p_world, t.diameter_m, self.stack.planner)
+            a.p_hold_world = seat_point_world(t.T_world_target, a.p_world_tie, t.diameter_m, self.stack.planner)
             if a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))

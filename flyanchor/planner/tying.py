@@ -140,29 +140,28 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
     return mirror_path_target(path) if cfg.mirror else path
 
 
-def seat_point_target(p_target_drone: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
-    """Where the drone waits while its wire is tensioned (3,) [m; target frame], given where its tying
-    flight ended ``p_target_drone`` (3,) [m; target frame]: on the far side (-x) at
-    ``seat_elevation_deg`` round the axis, ``diameter/2 + seat_clearance_m`` from it, at the drone's
-    position along the bar (y).
+def seat_point_target(p_target_at: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
+    """Where the drone waits while its wire is tensioned (3,) [m; target frame]: on the far side (-x)
+    at ``seat_elevation_deg`` round the axis, ``diameter/2 + seat_clearance_m`` from it, at the y
+    (along the bar) of ``p_target_at`` (3,) [m; target frame] — the tie point, the first pass's y,
+    beside which the crossing grips the tail.
 
-    A taut tail (the wire between the last turn and the anchor) cannot be pulled back round the
-    wrap — the capstan multiplies the drone's pull by e^{μθ} — so an anchor released where the flight
-    ended hangs a whole tail (≈ 0.3 m) below the bar. From the seat the tail is slack when the
-    standing part comes taut, and the winch reels it in until the drone is against the bar.
+    A taut tail (the wire between the crossing and the anchor) cannot be pulled back round the wrap —
+    the crossing and the capstan hold it — so an anchor released where the tying flight ended hangs a
+    whole tail (≈ 0.3 m) below the bar. Seated beside the crossing, the drone leaves a short tail.
     """
     cfg = config if config is not None else TyingPlanConfig()
-    p = check_vector("p_target_drone", p_target_drone, 3)
+    p = check_vector("p_target_at", p_target_at, 3)
     r_seat = 0.5 * check_positive("diameter_m", diameter_m) + cfg.seat_clearance_m
     e = math.radians(cfg.seat_elevation_deg)
     return np.array([-r_seat * math.cos(e), p[1], r_seat * math.sin(e)])
 
 
-def seat_point_world(T_world_target: ArrayLike, p_world_drone: ArrayLike, diameter_m: float,
+def seat_point_world(T_world_target: ArrayLike, p_world_at: ArrayLike, diameter_m: float,
                      config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
-    """:func:`seat_point_target` for a drone at ``p_world_drone`` (3,) [m; world] → (3,) [m; world]."""
+    """:func:`seat_point_target` for ``p_world_at`` (3,) [m; world] (e.g. the tie point) → (3,) [m; world]."""
     T = check_transform("T_world_target", T_world_target)
-    p_t = transform_points(invert_transform(T), check_vector("p_world_drone", p_world_drone, 3)[None, :])[0]
+    p_t = transform_points(invert_transform(T), check_vector("p_world_at", p_world_at, 3)[None, :])[0]
     return transform_points(T, seat_point_target(p_t, diameter_m, config)[None, :])[0]
 
 
