@@ -220,18 +220,3 @@ def test_extra_turns_repeat_the_first_turn_before_the_second_pass(k: int) -> Non
     assert winding(dense) - winding(sample_polyline(base, 100)) == pytest.approx(k, abs=1e-6)
 
 
-
-def test_seat_point_is_below_the_far_side_at_the_seat_distance() -> None:
-    from flyanchor.planner.tying import seat_point_target, seat_point_world
-
-    cfg = TyingPlanConfig(seat_clearance_m=0.06, seat_elevation_deg=-30.0)
-    p_end = np.array([-0.25, 0.12, 0.30])  # behind and above the bar, where a tying flight ends [m; target]
-    seat = seat_point_target(p_end, 0.04, cfg)
-    assert np.hypot(seat[0], seat[2]) == pytest.approx(0.02 + 0.06)
-    assert seat[1] == pytest.approx(0.12)  # stays where it is along the bar
-    assert seat[0] < 0.0 and seat[2] < 0.0  # far side, below the axis
-    assert np.degrees(np.arctan2(seat[2], -seat[0])) == pytest.approx(-30.0)
-    # the world version is the same point carried through T_world_target
-    T = make_transform(Rotation.from_euler("zyx", [0.7, 0.1, -0.2]).as_matrix(), [1.0, -2.0, 1.5])
-    p_world_end = transform_points(T, p_end[None, :])[0]
-    np.testing.assert_allclose(seat_point_world(T, p_world_end, 0.04, cfg), transform_points(T, seat[None, :])[0], atol=1e-12)

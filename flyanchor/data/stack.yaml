@@ -61,8 +61,6 @@ planner:
   approach_height_m: 0.15  # Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
   extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.
-  seat_clearance_m: 0.06  # Once the tying flight has ended, the drone waits this far from the bar's surface (its centre) while the slack is wound in, so the wire between its last turn and the anchor (the tail) is slack when the wire comes taut and is reeled in (see seat_point_target) [m].
-  seat_elevation_deg: -30.0  # Direction of the seat round the bar on its far side (-x), from the horizontal, + up [deg]: below it (< 0) the drone already hangs where it is when its motors go off, instead of dropping off the top of the bar and pulling the tail off it.
   second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
 sequencer:

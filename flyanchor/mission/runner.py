@@ -24,8 +24,7 @@ from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import WaypointSequencer
-from flyanchor.planner.tying import (check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world,
-                                     seat_point_world)
+from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
 from flyanchor.recognition.anchor_observation import AnchorObservation
 from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
@@ -57,10 +56,7 @@ class MissionConfig(BaseModel):
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
-    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the drone stops holding its place and only hovers, so the winch reels it in over the bar [N]")
-    reel_tension_n: float = Field(25.0, gt=0.0, description="while reeling, this tension means the drone is against the bar: its motors go off and it hangs on the wire [N]")
-    odometry_only_at_bar: bool = Field(True, description="while tensioning (the drone next to its bar) fuse only the drone's odometry: the camera sees it through the bar and its own wire")
-    reel_timeout_s: float = Field(6.0, gt=0.0, description="motors off after reeling this long even below reel_tension_n [s]")
+    hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the wire is taut: the drone's motors go off and it hangs on its wire [N]")
     keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=0.242, description="a locked wire that falls below lock_tension_n while the others are tied is wound in at this speed [m/s]")
     keep_taut_hysteresis: float = Field(1.5, ge=1.0, description="... until its tension is back above lock_tension_n times this, then held [-]")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
@@ -94,7 +90,7 @@ class Anchor:
     t_tying_done: float | None = None
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
     p_world_tie: NDArray[np.float64] | None = None  # where the standing part meets its target (first pass) [m; world]
-    t_hang: float = 0.0  # when it began being reeled in, then when its motors went off [s]
+    t_hang: float = 0.0  # when its motors went off [s]
     rewinding: bool = False  # locked, and being wound in again because its tension fell below the lock tension
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
@@ -133,9 +129,6 @@ class MissionRunner:
         self.rig.wait(self.dt)
         self._keep_locked_taut()
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
-        # next to its bar the camera sees the drone through the bar and its own wire (biased fixes):
-        # a drone being tensioned keeps to its odometry
-        seen = [a for a in flying if a.state not in ("tension", "reeling") or not self.config.odometry_only_at_bar]
         frame = self.rig.camera.read()
         cands = np.zeros((0, 3))
         if frame is not None and flying:
@@ -148,9 +141,7 @@ class MissionRunner:
                                                known, self.config.anchor_mask_margin_m)
                 obs = recognise_anchors(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for o in obs if isinstance(o, AnchorObservation)]).reshape(-1, 3)
-        assigned_seen = assign_observations([a.ekf for a in seen], cands) if len(cands) else [None] * len(seen)
-        by_anchor = {a.index: j for a, j in zip(seen, assigned_seen)}
-        assigned = [by_anchor.get(a.index) for a in flying]
+        assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
         for a, j in zip(flying, assigned):
             if a.ekf.initialized:
                 a.ekf.predict(self.dt)
@@ -194,9 +185,6 @@ class MissionRunner:
             p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
             if a.sequencer.done and a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
-        elif a.state == "reeling":
-            link.send_rc(0, 0, 0, 0)  # hover without holding a place: the wire reels the drone in to the bar
-            return
         elif a.state == "tension" and a.p_hold_world is not None:
             p_ref = a.p_hold_world  # hold where the tying flight ended while the slack is wound in
         else:
@@ -330,12 +318,12 @@ class MissionRunner:
 
         self._until("tying", lambda: all(finished(a) for a in side), side)
         for a in side:
-            # tensioning: the drone moves in to its seat next to the bar, beside the crossing (the first
-            # pass's y, where the tie point is: the crossing grips the tail there when the wire comes
-            # taut, so the tail left is the seat's distance), and holds there while the slack is wound in
+            # tensioning: the drone holds the place where its tying flight ended (its own drift would
+            # otherwise carry it off) while the slack is wound in. It cannot shorten its tail (the wire
+            # between the crossing and the anchor): the crossing grips it once the wire is taut (measured:
+            # a drone seated 6 cm from the bar fell back to a 0.27 m tail when its motors went off)
             a.state = "tension"
-            t = est[a.target_id]
-            a.p_hold_world = seat_point_world(t.T_world_target, a.p_world_tie, t.diameter_m, self.stack.planner)
+            a.p_hold_world = a.ekf.p_world.copy()
             if a.t_tying_done is None:
                 a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))
@@ -345,19 +333,13 @@ class MissionRunner:
         pending = set(a.index for a in side)
 
         def locked() -> bool:
-            # a taut wire (hang_tension_n): the drone stops holding its place and only hovers, so the
-            # winch reels it in over the bar until the tension says it is against the bar
-            # (reel_tension_n); then motors off, and the winch winds on until the lock tension holds
-            # with the anchor hanging on its wrap
+            # a taut wire (hang_tension_n): motors off, the drone hangs on its wire, and the winch
+            # winds on until the lock tension holds (lock_settle_s after the motors went off)
             for a in side:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
                 if a.index in pending and T >= self.config.hang_tension_n:
                     pending.discard(a.index)
-                    a.state = "reeling"
-                    a.t_hang = self.rig.time_s
-                elif a.state == "reeling" and (T >= self.config.reel_tension_n
-                                               or self.rig.time_s - a.t_hang >= self.config.reel_timeout_s):
                     self.rig.drones[a.index].emergency()
                     a.state = "hanging"
                     a.t_hang = self.rig.time_s

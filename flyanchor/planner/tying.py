@@ -84,8 +84,6 @@ class TyingPlanConfig(BaseModel):
     approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
     extra_turns: int = Field(1, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.")
-    seat_clearance_m: float = Field(0.06, gt=0.0, le=1.0, description="Once the tying flight has ended, the drone waits this far from the bar's surface (its centre) while the slack is wound in, so the wire between its last turn and the anchor (the tail) is slack when the wire comes taut and is reeled in (see seat_point_target) [m].")
-    seat_elevation_deg: float = Field(-30.0, ge=-90.0, le=90.0, description="Direction of the seat round the bar on its far side (-x), from the horizontal, + up [deg]: below it (< 0) the drone already hangs where it is when its motors go off, instead of dropping off the top of the bar and pulling the tail off it.")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
@@ -138,31 +136,6 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
     )
     path = np.vstack([first] + [turn] * cfg.extra_turns + [last])
     return mirror_path_target(path) if cfg.mirror else path
-
-
-def seat_point_target(p_target_at: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
-    """Where the drone waits while its wire is tensioned (3,) [m; target frame]: on the far side (-x)
-    at ``seat_elevation_deg`` round the axis, ``diameter/2 + seat_clearance_m`` from it, at the y
-    (along the bar) of ``p_target_at`` (3,) [m; target frame] — the tie point, the first pass's y,
-    beside which the crossing grips the tail.
-
-    A taut tail (the wire between the crossing and the anchor) cannot be pulled back round the wrap —
-    the crossing and the capstan hold it — so an anchor released where the tying flight ended hangs a
-    whole tail (≈ 0.3 m) below the bar. Seated beside the crossing, the drone leaves a short tail.
-    """
-    cfg = config if config is not None else TyingPlanConfig()
-    p = check_vector("p_target_at", p_target_at, 3)
-    r_seat = 0.5 * check_positive("diameter_m", diameter_m) + cfg.seat_clearance_m
-    e = math.radians(cfg.seat_elevation_deg)
-    return np.array([-r_seat * math.cos(e), p[1], r_seat * math.sin(e)])
-
-
-def seat_point_world(T_world_target: ArrayLike, p_world_at: ArrayLike, diameter_m: float,
-                     config: TyingPlanConfig | None = None) -> NDArray[np.float64]:
-    """:func:`seat_point_target` for ``p_world_at`` (3,) [m; world] (e.g. the tie point) → (3,) [m; world]."""
-    T = check_transform("T_world_target", T_world_target)
-    p_t = transform_points(invert_transform(T), check_vector("p_world_at", p_world_at, 3)[None, :])[0]
-    return transform_points(T, seat_point_target(p_t, diameter_m, config)[None, :])[0]
 
 
 def mirror_path_target(path_target: ArrayLike) -> NDArray[np.float64]:
