@@ -231,3 +231,28 @@ def test_ctrl_c_mid_run_leaves_a_readable_recording_and_a_partial_report(tmp_pat
     r = check_report(_strict_json(out / "report.json"))
     assert r["interrupted"] is True and r["success"] is False
     assert r["failure"] == {"phase": "scan", "anchor": None, "reason": "interrupted (Ctrl-C)"}
+
+
+class DivergingWorld:
+    """Oracle boxes; on its 3rd frame it makes wire 0's solve blow up (tension NaN), as the cliff climb did."""
+
+    name = "oracle-then-diverge"
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world, self.calls = world, 0
+        self.inner = OracleDetector.from_scene(world.camera, world.data, world.index)
+
+    def detect(self, rgb: np.ndarray) -> list:
+        self.calls += 1
+        if self.calls == 3:
+            self.world.wires[0].tension_at_exit_n = float("nan")
+        return self.inner.detect(rgb)
+
+
+def test_a_diverged_simulation_is_a_reported_failure_not_a_crash(tmp_path: Path) -> None:
+    report = run_simulated_mission(SCENE, SEED, detector=DivergingWorld, camera_rate_hz=CAMERA_HZ, out_dir=tmp_path,
+                                   mission_config=FRONT, world_config=COARSE_WIRE, figures=False)
+    on_disk = check_report(_strict_json(tmp_path / "report.json"))
+    f = on_disk["failure"]
+    assert f["phase"] == "scan" and f["reason"].startswith("simulator: simulation diverged") and "wire 0" in f["reason"]
+    assert on_disk["success"] is False and report["success"] is False

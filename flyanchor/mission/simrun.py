@@ -140,7 +140,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     from flyanchor.mission.report import check_report, write_json
     from flyanchor.mission.runner import MissionConfig, MissionRunner
     from flyanchor.mission.score import TruthRecorder, score
-    from flyanchor.sim.world import SimWorld
+    from flyanchor.sim.world import SimulationDiverged, SimWorld
 
     from flyanchor.config import StackConfig
 
@@ -172,14 +172,19 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         if display is not None:
             display.attach(rig, runner)
         interrupted: BaseException | None = None
+        diverged = False
         try:
             log = runner.run()
+        except SimulationDiverged as exc:  # the simulator, not the stack, failed: a reported failure, no crash
+            diverged = True
+            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": f"simulator: {exc}"},
+                   "phases": runner.phase_log}
         except BaseException as exc:  # Ctrl-C or a bug: the runner has already stopped safely (its finally)
             interrupted = exc
             reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
             log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
         safe_state: dict[str, Any] = {}
-        if interrupted is None:
+        if interrupted is None and not diverged:
             safe_state = _settle(rig, world, settle_timeout_s)
         trace = recorder.finish()
         report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link, "detector": det_name,
@@ -190,7 +195,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         try:
             report.update(score(world, runner, log, truth))
         except Exception as exc:  # noqa: BLE001 - scoring a half-run must not mask the interrupt
-            if interrupted is None:
+            if interrupted is None and not diverged:
                 raise
             report.update({"success": False, "wires": [], "targets": [], "anchors": [],
                            "drive": {"completed": False, "displacement_m": None, "max_tension_n": truth.max_tension_n},

@@ -54,6 +54,11 @@ from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
 from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
 
 
+class SimulationDiverged(RuntimeError):
+    """The physics blew up (a wire's tension or the MuJoCo state is no longer finite): the run cannot
+    go on. The message names the wire or body, the simulated time and the last finite values."""
+
+
 class SimWorldConfig(BaseModel):
     """Simulator settings that are not part of a scene."""
 
@@ -322,7 +327,13 @@ class SimWorld:
             for wire in self.wires:
                 wire.obstacles = [*self.obstacles, cubix]
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
-                L = winch.update(h, wire.tension_at_exit_n)
+                T_exit = wire.tension_at_exit_n
+                if not math.isfinite(T_exit) or not np.all(np.isfinite(d.qpos)):
+                    raise SimulationDiverged(
+                        f"simulation diverged at t = {self.t:.3f} s: wire {i} tension {T_exit!r} N, "
+                        f"MuJoCo state finite: {bool(np.all(np.isfinite(d.qpos)))} (paid out {winch.paid_out_m:.3f} m, "
+                        f"last winch tension reading {winch.tension_n:.1f} N)")
+                L = winch.update(h, T_exit)
                 if hanging[i]:
                     wire.step(h, self._p_exit(i), None, paid_out_m=L)
                     self._follow_wire_end(i)
