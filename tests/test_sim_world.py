@@ -135,16 +135,17 @@ def test_a_drone_with_its_motors_off_falls_on_its_wire_and_stays_within_it() -> 
         world.close()
 
 
-def test_a_diverged_wire_stops_the_world_with_an_error_that_names_it() -> None:
-    """A wire whose solve blew up (tension NaN) must stop the run with SimulationDiverged naming the
-    wire and the time, not a validator message deep inside the winch."""
+@pytest.mark.parametrize("tension", [float("nan"), 5.0e4])
+def test_a_diverged_wire_stops_the_world_with_an_error_that_names_it(tension: float) -> None:
+    """A wire whose solve blew up (tension NaN, or far beyond anything a winch can pull) must stop the
+    run with SimulationDiverged naming the wire and the time, not a validator message in the winch."""
     from flyanchor.sim.world import SimulationDiverged
 
     w = SimWorld("cliff", seed=0, config=SimWorldConfig(wire_every=2), width=160, height=120)
     try:
         w.advance(0.05)
-        w.wires[0].tension_at_exit_n = float("nan")
-        with pytest.raises(SimulationDiverged, match=r"wire 0 tension nan"):
+        w.wires[0].tension_at_exit_n = tension
+        with pytest.raises(SimulationDiverged, match=r"wire 0 tension (nan|50000\.0)"):
             for _ in range(4):
                 w.step()
     finally:

@@ -78,14 +78,21 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         if a.target_id is None:
             continue
         g = match[a.target_id]
-        geo = wire_geometry(world.truth.wire_nodes(a.index), Capsule(g.p0_world, g.p1_world, g.radius_m))
+        nodes = world.truth.wire_nodes(a.index)
         p_anchor = world.data.site_xpos[world.index.anchor_site_ids[a.index]]
+        time_to_tie = (a.t_tying_done - a.t_tying_start) if (a.t_tying_done and a.t_tying_start) else None
+        if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(p_anchor))):
+            # the simulation diverged (reported as the failure): the wire has no geometry left to judge
+            wires.append({"anchor": a.index, "target": a.target_id, "truth": g.name, "tied": False, "wrap_turns": None,
+                          "crossing": False, "anchor_at_target": False, "time_to_tie_s": time_to_tie})
+            continue
+        geo = wire_geometry(nodes, Capsule(g.p0_world, g.p1_world, g.radius_m))
         at_target = distance_to_line(p_anchor, g.p0_world, g.p1_world) < 0.15
         wires.append({
             "anchor": a.index, "target": a.target_id, "truth": g.name,
             "tied": bool(abs(geo.wrap_turns) >= 1.0 and geo.crossing and at_target and a.state == "locked"),
             "wrap_turns": float(geo.wrap_turns), "crossing": bool(geo.crossing), "anchor_at_target": bool(at_target),
-            "time_to_tie_s": (a.t_tying_done - a.t_tying_start) if (a.t_tying_done and a.t_tying_start) else None,
+            "time_to_tie_s": time_to_tie,
         })
     cubix = np.asarray(rec.p_world_cubix) if rec.p_world_cubix else np.zeros((1, 3))
     moves = []

@@ -68,6 +68,7 @@ class SimWorldConfig(BaseModel):
     wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
     wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
     hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")
+    diverged_tension_n: float = Field(1.0e4, gt=0.0, description="a wire tension above this (or not finite) means the wire solve has blown up: SimulationDiverged [N] (the winches' limit is 180 N)")
     hanging_min_height_m: float = Field(0.05, ge=0.0, description="below this height of its anchor a motors-off drone is left to MuJoCo (it lies on the ground) [m]")
     wire_force_max_n: float = Field(20.0, gt=0.0, le=500.0, description="largest wire pull applied to a drone [N] (≈ 20× a Tello's weight; a tied drone is dragged along anyway)")
     wire_segment_m: float = Field(0.02, gt=0.0, le=0.5, description="wire segment length at start [m]; ≲ the bar radius, so that a wrap has enough contact nodes for its friction (the cost hardly depends on the node count)")
@@ -328,7 +329,7 @@ class SimWorld:
                 wire.obstacles = [*self.obstacles, cubix]
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
                 T_exit = wire.tension_at_exit_n
-                if not math.isfinite(T_exit) or not np.all(np.isfinite(d.qpos)):
+                if not T_exit <= self.config.diverged_tension_n or not np.all(np.isfinite(d.qpos)):  # NaN fails too
                     raise SimulationDiverged(
                         f"simulation diverged at t = {self.t:.3f} s: wire {i} tension {T_exit!r} N, "
                         f"MuJoCo state finite: {bool(np.all(np.isfinite(d.qpos)))} (paid out {winch.paid_out_m:.3f} m, "
