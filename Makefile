@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.flyanchor-installed
-OUT    ?= out/demo
+OUT    ?= out/run
 SEED   ?= 0
 
 .PHONY: run test bench clean
@@ -19,9 +19,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
-## Run the main job (until the simulated mission lands: the core-library demonstration).
+## Run the main job: the simulated mission in the default scene (four_frames, shipped YOLO detector).
 run: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/flyanchor demo --seed $(SEED) --out $(OUT)
+	MUJOCO_GL=egl $(BIN)/flyanchor run --seed $(SEED) --out $(OUT)
 
 ## Run the test suite.
 test: $(STAMP)
