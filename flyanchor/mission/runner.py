@@ -59,7 +59,7 @@ class MissionConfig(BaseModel):
     hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the wire is taut: the drone's motors go off and it hangs on its wire [N]")
     keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=0.242, description="a locked wire that falls below lock_tension_n while the others are tied is wound in at this speed [m/s]")
     keep_taut_hysteresis: float = Field(1.5, ge=1.0, description="... until its tension is back above lock_tension_n times this, then held [-]")
-    lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off, the winch winds on for at least this long (and until the lock tension is back) before it holds [s]")
+    lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off (the winch holding), the drone settles on its wire this long; then the wire is locked once it holds lock_tension_n, wound in at keep_taut_speed_mps until it does [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
@@ -333,20 +333,28 @@ class MissionRunner:
         pending = set(a.index for a in side)
 
         def locked() -> bool:
-            # a taut wire (hang_tension_n): motors off, the drone hangs on its wire, and the winch
-            # winds on until the lock tension holds (lock_settle_s after the motors went off)
+            # a taut wire (hang_tension_n): the winch holds, motors off, the drone hangs on its wire;
+            # lock_settle_s later the wire is locked if it holds the lock tension, else it is wound in
+            # slowly until it does
             for a in side:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
                 if a.index in pending and T >= self.config.hang_tension_n:
+                    # the winch stops at once: winding on at the slack-take-up speed, a stiff wire
+                    # overshoots (35 N measured) and two such wires drag CubiX toward their bars
                     pending.discard(a.index)
+                    w.hold()
                     self.rig.drones[a.index].emergency()
                     a.state = "hanging"
                     a.t_hang = self.rig.time_s
-                elif (a.state == "hanging" and T >= self.config.lock_tension_n
-                      and self.rig.time_s - a.t_hang >= self.config.lock_settle_s):
-                    w.hold()
-                    a.state = "locked"
+                elif a.state == "hanging" and self.rig.time_s - a.t_hang >= self.config.lock_settle_s:
+                    if T >= self.config.lock_tension_n:
+                        w.hold()
+                        a.state = "locked"
+                        a.rewinding = False
+                    elif not a.rewinding:  # the drone settling on its wire took some tension off: wind in slowly
+                        w.command_length(max(0.05, w.read().paid_out_m - 1.0), self.config.keep_taut_speed_mps)
+                        a.rewinding = True
             return all(a.state == "locked" for a in side)
 
         self._until("tension", locked, side)
