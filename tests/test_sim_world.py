@@ -135,6 +135,31 @@ def test_a_drone_with_its_motors_off_falls_on_its_wire_and_stays_within_it() -> 
         world.close()
 
 
+def test_a_hanging_drone_that_reports_landed_stays_the_wires_end_mass() -> None:
+    """A motors-off drone that hangs still on its wire is reported 'landed' by its Tello (it came to
+    rest). It must stay in the rope solve as the wire's end mass: when it dropped out of it, the
+    explicit coupling of a 92 g body on a short taut tail made four_frames' wires diverge."""
+    world = SimWorld("cliff", 5)
+    try:
+        world.winch_command(0, 0.7)
+        world.set_helipads(True)
+        world.advance(1.0)
+        assert world.takeoff(0)
+        world.advance(3.0)  # in the air, held back by its 0.7 m wire
+        world.drones[0].emergency()
+        world.step()
+        world.drones[0]._mode = "landed"  # what its state machine reports once it hangs still
+        assert world._hanging(0)
+        for _ in range(int(0.5 / world.dt)):
+            world.step()
+            p = world.data.site_xpos[world.index.anchor_site_ids[0]]
+            assert np.all(np.isfinite(p)) and world.truth.wire_tension_n(0) < 50.0
+            if world._hanging(0):
+                assert float(np.linalg.norm(p - world.wires[0].p_world_anchor)) < 0.01  # the body is the wire's end
+    finally:
+        world.close()
+
+
 @pytest.mark.parametrize("tension", [float("nan"), 5.0e4])
 def test_a_diverged_wire_stops_the_world_with_an_error_that_names_it(tension: float) -> None:
     """A wire whose solve blew up (tension NaN, or far beyond anything a winch can pull) must stop the

@@ -245,8 +245,9 @@ class SimWorld:
         return np.vstack([pe, c + R @ up, c + R @ q, pa])
 
     def _hanging(self, i: int) -> bool:
-        """Whether drone ``i`` hangs on its wire with the motors off (emergency, undocked, above the ground)."""
-        return (self.config.hanging_drone_on_wire and not self._docked[i] and self.drones[i].mode == "emergency"
+        """Whether drone ``i`` hangs on its wire with the motors off (emergency or, once it has come to rest
+        hanging there, landed; undocked; above the ground)."""
+        return (self.config.hanging_drone_on_wire and not self._docked[i] and self.drones[i].mode in ("emergency", "landed")
                 and float(self._p_anchor(i)[2]) > self.config.hanging_min_height_m)
 
     def _follow_wire_end(self, i: int) -> None:
