@@ -1,24 +1,23 @@
-r"""Driving CubiX on its tied wires: winch length commands that move the body to a reference position.
+r"""Driving CubiX on its tied wires: winch speeds that move the body to a reference position.
 
 Pure numeric core (numpy in, numpy out). The wires are modelled as straight lines from their exits
 ``p_body_exits`` [m; body frame] to their tie points ``p_world_ties`` [m; world] (where each leaves
 its bar). The paid-out length of a real wire also holds its wrap, tail and sag, so the controller
-never uses absolute lengths: it changes each paid-out length by the change in straight length
-between the measured pose and the reference pose,
+never uses absolute lengths, only the change in straight length between the measured pose and the
+reference pose (:func:`winch_speeds`):
 
-    v_i = dℓ_ref,i/dt + k_p·[(‖tie_i − exit_i(T_ref)‖ − ‖tie_i − exit_i(T_meas)‖) + c·(t_i − t_des,i)]
+    v_i = dℓ_ref,i/dt + k_p·[(‖tie_i − exit_i(T_ref)‖ − ‖tie_i − exit_i(T_meas)‖) + c·(t_i − t_share,i)]
 
-(winch speed: the reference's feed-forward plus a position feedback through the cable kinematics,
-limited to the winches' speed), with a tension
-compliance ``c`` [m/N]: a wire pulling more than its share ``t_des`` (the tension distribution for
-the reference pose, :func:`flyanchor.wire_drive.statics.tension_distribution`) pays out a little,
-one pulling less winds in. Without it, four wires whose tie points are known only to a few
-centimetres pull the body against each other — in the simulator the wires wound by equal lengths
-reached 167 N and two ties slipped off. A wire above ``tension_limit_n`` is never wound further.
+— the reference's feed-forward plus a position feedback through the cable kinematics, clipped to the
+winch speed — with a tension compliance ``c`` [m/N]: a wire pulling more than its share ``t_share``
+of the weight (:func:`tension_distribution_force`) pays out a little, one pulling less winds in.
+Without it, four wires whose tie points are known only to a few centimetres pull the body against
+each other — in the simulator the wires wound by equal lengths reached 167 N and two ties slipped
+off. A wire at or above ``tension_limit_n`` is never wound further.
 
-With a single wire (cliff, tree) only the exit–tie distance is controlled; the reference then
-moves the exit straight toward the tie and the body goes wherever the wire takes it (up a wall,
-into the air under a branch).
+With a single wire (cliff, tree) only the exit–tie distance is controlled (the caller then passes
+the measured tension as the share: no compliance); the reference moves the exit straight toward the
+tie and the body goes wherever the wire takes it (up a wall, into the air under a branch).
 """
 
 from __future__ import annotations
