@@ -108,16 +108,22 @@ def test_wires_collide_with_every_target_bar_of_the_scene(scene: str) -> None:
         w.close()
 
 
+def _cliff_drone_held_by_a_short_wire() -> SimWorld:
+    """cliff seed 5 with drone 0 in the air, climbing against its 0.7 m wire (held back by it)."""
+    world = SimWorld("cliff", 5)
+    world.winch_command(0, 0.7)
+    world.set_helipads(True)
+    world.advance(1.0)
+    assert world.takeoff(0)
+    world.advance(3.0)
+    return world
+
+
 def test_a_drone_with_its_motors_off_falls_on_its_wire_and_stays_within_it() -> None:
     """Motors off in the air: the drone falls (the rope solve carries it as the wire's end mass) and
     its body never gets further from the exit than the paid-out wire; nothing diverges."""
-    world = SimWorld("cliff", 5)
+    world = _cliff_drone_held_by_a_short_wire()
     try:
-        world.winch_command(0, 0.7)
-        world.set_helipads(True)
-        world.advance(1.0)
-        assert world.takeoff(0)
-        world.advance(3.0)  # climbing against the 0.7 m wire: held back
         z0 = float(world.truth.p_world_drone(0)[2])
         world.drones[0].emergency()
         max_dist, z_after = 0.0, []
@@ -139,13 +145,8 @@ def test_a_hanging_drone_that_reports_landed_stays_the_wires_end_mass() -> None:
     """A motors-off drone that hangs still on its wire is reported 'landed' by its Tello (it came to
     rest). It must stay in the rope solve as the wire's end mass: when it dropped out of it, the
     explicit coupling of a 92 g body on a short taut tail made four_frames' wires diverge."""
-    world = SimWorld("cliff", 5)
+    world = _cliff_drone_held_by_a_short_wire()
     try:
-        world.winch_command(0, 0.7)
-        world.set_helipads(True)
-        world.advance(1.0)
-        assert world.takeoff(0)
-        world.advance(3.0)  # in the air, held back by its 0.7 m wire
         world.drones[0].emergency()
         world.step()
         world.drones[0]._mode = "landed"  # what its state machine reports once it hangs still

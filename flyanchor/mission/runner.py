@@ -110,6 +110,7 @@ class MissionRunner:
                         for i in range(len(rig.drones))]
         self.phase = "init"
         self.phase_log: list[tuple[str, float]] = []
+        self.drive_log: list[dict[str, Any]] = []  # one entry per drive move (stack side: commanded, measured)
 
     # -------------------------------------------------------------------------------- helpers
     def _enter(self, phase: str) -> None:
@@ -162,11 +163,16 @@ class MissionRunner:
             w = self.rig.winches[a.index]
             st = w.read()
             if st.tension_n < self.config.lock_tension_n and not a.rewinding:
-                w.command_length(max(0.05, st.paid_out_m - 1.0), self.config.keep_taut_speed_mps)
-                a.rewinding = True
+                self._wind_in_slowly(a)
             elif st.tension_n >= self.config.lock_tension_n * self.config.keep_taut_hysteresis and a.rewinding:
                 w.hold()
                 a.rewinding = False
+
+    def _wind_in_slowly(self, a: Anchor) -> None:
+        """Wind ``a``'s wire in at ``keep_taut_speed_mps`` until told otherwise (sets ``a.rewinding``)."""
+        w = self.rig.winches[a.index]
+        w.command_length(max(0.05, w.read().paid_out_m - 1.0), self.config.keep_taut_speed_mps)
+        a.rewinding = True
 
     def _known_capsules(self) -> list[KnownCapsule]:
         """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes)."""
@@ -352,9 +358,8 @@ class MissionRunner:
                         w.hold()
                         a.state = "locked"
                         a.rewinding = False
-                    elif not a.rewinding:  # the drone settling on its wire took some tension off: wind in slowly
-                        w.command_length(max(0.05, w.read().paid_out_m - 1.0), self.config.keep_taut_speed_mps)
-                        a.rewinding = True
+                    elif not a.rewinding:  # the drone settling on its wire took some tension off
+                        self._wind_in_slowly(a)
             return all(a.state == "locked" for a in side)
 
         self._until("tension", locked, side)
@@ -362,8 +367,8 @@ class MissionRunner:
     def drive(self) -> None:
         """Drive CubiX on its locked wires (:mod:`flyanchor.wire_drive.drive`): one wire — climb toward
         its tie (cliff: up the wall; tree: into the air); several — lift, then up, down, forward, back,
-        left and right and back each time. Winch length commands from the cable kinematics with a
-        tension compliance; a wire that goes slack has lost its tie and fails the drive."""
+        left and right and back each time. Winch speeds from the cable kinematics with a tension
+        compliance; a wire that goes slack has lost its tie and fails the drive."""
         self._enter("drive")
         locked = [a for a in self.anchors if a.state == "locked"]
         if not locked:
@@ -374,7 +379,6 @@ class MissionRunner:
         T0 = self.rig.T_world_cubix()
         p_from = T0[:3, 3].copy()
         slack_since: dict[int, float] = {}
-        self.drive_log: list[dict[str, Any]] = []
         try:
             for move in plan_moves(T0, exits, ties, cfg):
                 self._enter(f"drive {move.name}")
@@ -443,4 +447,4 @@ class MissionRunner:
             self.progress(f"FAILED {exc}")
         finally:
             self.rig.safe_stop()
-        return {"failure": failure, "phases": self.phase_log, "drive": getattr(self, "drive_log", [])}
+        return {"failure": failure, "phases": self.phase_log, "drive": self.drive_log}

@@ -67,7 +67,7 @@ class SimWorldConfig(BaseModel):
     wire_every: int = Field(1, ge=1, description="physics steps per wire/winch step [-] (wire dt = wire_every × timestep). The wire's pull on a 92 g drone is coupled explicitly: stability needs (EA / L)·dt² / m_drone < 1, so keep 1 unless the wires are long and soft")
     wire: WireParams = Field(default_factory=lambda: WireParams(axial_stiffness_n=6000.0), description="wire physics; EA 6 kN = 3 % stretch at the winch's 180 N, soft enough for stable coupling with the drones")
     wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
-    hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")
+    hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency, or landed once it hangs still) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")
     diverged_tension_n: float = Field(1.0e4, gt=0.0, description="a wire tension above this (or not finite) means the wire solve has blown up: SimulationDiverged [N] (the winches' limit is 180 N)")
     hanging_min_height_m: float = Field(0.05, ge=0.0, description="below this height of its anchor a motors-off drone is left to MuJoCo (it lies on the ground) [m]")
     wire_force_max_n: float = Field(20.0, gt=0.0, le=500.0, description="largest wire pull applied to a drone [N] (≈ 20× a Tello's weight; a tied drone is dragged along anyway)")
@@ -328,12 +328,13 @@ class SimWorld:
                         self._cubix_half)
             for wire in self.wires:
                 wire.obstacles = [*self.obstacles, cubix]
+            state_finite = bool(np.all(np.isfinite(d.qpos)))
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
                 T_exit = wire.tension_at_exit_n
-                if not T_exit <= self.config.diverged_tension_n or not np.all(np.isfinite(d.qpos)):  # NaN fails too
+                if not T_exit <= self.config.diverged_tension_n or not state_finite:  # NaN fails too
                     raise SimulationDiverged(
                         f"simulation diverged at t = {self.t:.3f} s: wire {i} tension {T_exit!r} N, "
-                        f"MuJoCo state finite: {bool(np.all(np.isfinite(d.qpos)))} (paid out {winch.paid_out_m:.3f} m, "
+                        f"MuJoCo state finite: {state_finite} (paid out {winch.paid_out_m:.3f} m, "
                         f"last winch tension reading {winch.tension_n:.1f} N)")
                 L = winch.update(h, T_exit)
                 if hanging[i]:
