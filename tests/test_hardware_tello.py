@@ -244,7 +244,7 @@ def test_malformed_and_foreign_state_packets_are_dropped() -> None:
             bad = [b"\xff\xfe\xfd", b"", b"pitch:1;roll", format_state(fake).replace("bat:3", "bat:x").encode(),
                    format_state(fake).replace("vgx:50", "vgx:5000").encode(), b"x" * 3000, b"ok"]
             _send_from(host, port, bad)
-            assert wait_until(lambda: link.foreign_dropped >= 10 and link.malformed_dropped >= len(bad) - 1, 2.0)
+            assert wait_until(lambda: link.foreign_dropped >= 10 and link.malformed_dropped >= len(bad), 2.0)
             assert link.malformed_dropped == len(bad)
             # the stream goes on and nothing foreign leaked into the state or the odometry
             assert wait_until(lambda: link.states_received >= n0 + 10, 3.0)
