@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from flyanchor.anchor_control.ekf import AnchorEkfConfig
 from flyanchor.anchor_control.pid import PidConfig
 from flyanchor.config_loader import load_model
+from flyanchor.planner.tail_wind import TailWindConfig
 from flyanchor.planner.tying import TyingPlanConfig
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.pipeline import RecognitionConfig
@@ -60,6 +61,7 @@ class StackConfig(BaseModel):
     targets: TargetsConfig = Field(default_factory=TargetsConfig, description="targets manager (Kalman filter per target)")
     planner: TyingPlanConfig = Field(default_factory=TyingPlanConfig, description="tying trajectory planner")
     sequencer: SequencerConfig = Field(default_factory=SequencerConfig, description="waypoint sequencer")
+    tail_wind: TailWindConfig = Field(default_factory=TailWindConfig, description="winding the wire's tail onto the target after the tying path")
     anchor_ekf: AnchorEkfConfig = Field(default_factory=AnchorEkfConfig, description="anchor EKF and gating")
     pid: PidConfig = Field(default_factory=PidConfig, description="anchor PID controller and rc conversion")
     wire_drive: WireDriveConfig = Field(default_factory=WireDriveConfig, description="winches and wire statics")

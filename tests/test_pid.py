@@ -173,3 +173,18 @@ def test_config_validation() -> None:
         AnchorPid().step([0, 0, 0], [0, 0, 0], [1, 0, 0], 0.0, 0.0)
     with pytest.raises(ValueError, match="p_world"):
         AnchorPid().step([0, 0], [0, 0, 0], [1, 0, 0], 0.0, DT_S)
+
+
+def test_velocity_command_limits_rotates_into_the_body_and_clears_the_integral() -> None:
+    pid = AnchorPid(PidConfig(max_speed_mps=0.5, v_at_rc100_mps=1.0))
+    pid.step(np.zeros(3), np.zeros(3), np.array([0.2, 0.0, 0.0]), 0.0, 0.5)  # builds an integral (unsaturated)
+    assert np.any(pid.integral_mps != 0.0)
+    cmd = pid.velocity_command(np.array([0.0, 0.3, 0.0]), math.pi / 2)  # +y world, drone facing +y: forward
+    assert cmd.rc == (0, 30, 0, 0) and not cmd.saturated
+    np.testing.assert_allclose(cmd.v_body_mps, [0.3, 0.0, 0.0], atol=1e-12)
+    assert np.all(pid.integral_mps == 0.0)
+    fast = pid.velocity_command(np.array([3.0, 0.0, 4.0]), 0.0)
+    assert fast.saturated and np.linalg.norm(fast.v_world_mps) == pytest.approx(0.5)
+    assert fast.rc == (0, 30, 40, 0)
+    with pytest.raises(ValueError, match="yaw_world_rad"):
+        pid.velocity_command(np.zeros(3), math.nan)

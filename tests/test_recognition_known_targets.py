@@ -8,7 +8,7 @@ import pytest
 from flyanchor.frames import make_transform
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
-from flyanchor.recognition.pipeline import recognise_anchors
+from flyanchor.recognition.pipeline import RecognitionConfig, recognise_anchor_candidates, recognise_anchors
 
 K = CameraIntrinsics(width=160, height=120, fx=100.0, fy=100.0, cx=80.0, cy=60.0)
 BAR = KnownCapsule(np.array([-5.0, 0.0, 2.0]), np.array([5.0, 0.0, 2.0]), 0.02)  # along camera x, 2 m ahead
@@ -46,6 +46,23 @@ def test_masking_moves_the_anchor_fix_from_the_bar_to_the_drone() -> None:
     masked = recognise_anchors(mask_known_targets(depth, K, np.eye(4), box, [BAR]), box, K, np.eye(4), **kw)[0]
     assert abs(raw.surface_centroid_world[2] - 1.98) < 0.01  # without the mask: the bar
     assert abs(masked.surface_centroid_world[2] - 2.3) < 0.02  # with it: the drone
+
+
+def test_candidates_keep_the_drone_behind_an_unmasked_obstacle() -> None:
+    """What the mask cannot remove (e.g. wire wrapped on the bar) stays the nearest cluster; the next
+    candidates still hold the drone, nearest first, and the nearest is what recognise_anchors returns."""
+    depth = _scene()
+    box = np.array([[55.0, 35.0, 105.0, 85.0]])
+    per_box = recognise_anchor_candidates(depth, box, K, np.eye(4), labels=["anchor"])
+    assert len(per_box) == 1 and len(per_box[0]) >= 2
+    z = [o.surface_centroid_world[2] for o in per_box[0]]
+    assert abs(z[0] - 1.98) < 0.01 and any(abs(v - 2.3) < 0.02 for v in z[1:])  # bar first, then the drone
+    assert z == sorted(z)
+    nearest = recognise_anchors(depth, box, K, np.eye(4), labels=["anchor"])[0]
+    np.testing.assert_array_equal(nearest.p_world, per_box[0][0].p_world)
+    only = recognise_anchor_candidates(depth, box, K, np.eye(4), RecognitionConfig(anchor_candidate_clusters=1), labels=["anchor"])
+    assert len(only[0]) == 1
+    assert recognise_anchor_candidates(np.zeros_like(depth), box, K, np.eye(4), labels=["anchor"]) == [[]]
 
 
 def test_from_frame_and_validation() -> None:

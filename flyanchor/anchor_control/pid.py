@@ -282,6 +282,24 @@ class AnchorPid:
             saturated=saturated,
         )
 
+    def velocity_command(self, v_world_ref: ArrayLike, yaw_world_rad: float) -> AnchorCommand:
+        """A velocity set-point (3,) [m/s; world] flown as it is (no position loop; e.g. a drone winding
+        its wire while the wire holds it): limited to ``max_speed_mps``, turned into the body frame by
+        the fused yaw [rad] and into rc; no yaw command. The integral is cleared (the position loop
+        starts afresh when it takes over again)."""
+        v = check_vector("v_world_ref", v_world_ref, 3).copy()
+        yaw = float(yaw_world_rad)
+        if not math.isfinite(yaw):
+            raise ValueError(f"yaw_world_rad must be finite, got {yaw_world_rad!r}")
+        speed = float(np.linalg.norm(v))
+        saturated = speed > self._vmax
+        if saturated:
+            v *= self._vmax / speed
+        self.reset()
+        v_body = world_to_body_velocity(v, yaw)
+        rc = velocity_body_to_rc(v_body, 0.0, self._v_rc, self._rate_rc)
+        return AnchorCommand(v_world_mps=v, v_body_mps=v_body, yaw_rate_rad_s=0.0, rc=rc, saturated=saturated)
+
 
 __all__ = [
     "RC_MAX",

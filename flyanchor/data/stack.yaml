@@ -26,6 +26,7 @@ recognition:
   use_circle_fit: false  # try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)
   min_anchor_points: 10  # fewest raw points in an anchor cluster [points]
   border_margin_px: 2  # target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)
+  anchor_candidate_clusters: 3  # recognise_anchor_candidates: clusters of an anchor box kept as candidates, nearest first [clusters]; the anchor EKFs' gates pick among them (a drone just behind its target shares the box with the target and the wire wrapped on it, whose cluster is nearer: measured 0.3 m camera fixes accepted in the cliff mission with the nearest cluster only)
   anchor_surface_offset_m: 0.03  # shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre
   cluster_selection: coverage  # which cluster of a target box is the target: 'nearest' = nearest to the camera (paper); 'coverage' = the nearest of the plausible cylinders that span the box about as well as the best one (see min_box_coverage, coverage_tolerance)
   max_candidate_clusters: 6  # 'coverage' selection: clusters of a target box tried, nearest first [clusters]
@@ -66,6 +67,18 @@ planner:
 sequencer:
   reach_radius_m: 0.06  # distance to the waypoint that counts as reached [m]
   max_reach_speed_mps: 0.15  # also require a fused speed below this [m/s]; null = no speed condition
+# winding the wire's tail onto the target after the tying path
+tail_wind:
+  enabled: false  # Wind the tail after the tying path (False: the tying flight ends at the path's last waypoint). Off by default: in the simulated missions it shortened the hanging tail on the cliff (anchor 0.46 → 0.26–0.29 m from the bar's axis) but not in four_frames (0.40, 0.32, 0.48, 0.17 m against ≈ 0.3 m), and no anchor came within the 0.15 m that `tied` needs.
+  pull_time_s: 3.0  # First the drone only pulls away from the axis for this long, at pull_speed_mps: the tail the tying flight left slack (0.18 m measured) is pulled straight before the orbit starts [s].
+  pull_speed_mps: 0.06  # See pull_time_s [m/s].
+  tangential_speed_mps: 0.15  # Then: speed round the bar, in the wrap's sense [m/s]. Faster, the drone hits the end of its tail and rebounds (0.25 m/s: 0.15–0.44 m swings in the cliff mission).
+  outward_speed_mps: 0.03  # ... plus this push away from the axis that keeps the tail taut; the wire stops it [m/s].
+  y_gain_per_s: 1.0  # Gain holding the drone at the y where the winding started [1/s].
+  stop_gap_m: 0.09  # Winding stops once the drone's centre is this close to the target's surface (its tail is about as long) while it is in the stop sector [m].
+  stop_sector_deg: [-180.0, -80.0]  # Angles θ = atan2(z, x) [deg; target frame] where the winding may stop: behind and below the target, so that the drone, its motors off, falls on in the wrap's sense (stopped above the near side it falls back and unwinds ≈ r·Δθ: 6 cm measured on the simulated wire).
+  touch_gap_m: 0.055  # Winding stops anywhere once the drone's centre is this close to the target's surface (its rotor guards touch it: the tail is wound in) [m].
+  max_turns: 3.0  # Winding also stops after this many turns round the bar (the tail would not wind on) [-].
 # anchor EKF and gating
 anchor_ekf:
   c_anchor_m: 0.3  # Gate radius c_anchor [m]: first detection within this of the init z axis, later ones within this of the estimated position.

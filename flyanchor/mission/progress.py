@@ -18,7 +18,7 @@ from rich.table import Table
 
 __all__ = ["MissionProgress"]
 
-_STATE_STYLE = {"parked": "dim", "takeoff": "yellow", "hold": "cyan", "tying": "magenta", "tension": "blue", "hanging": "blue", "locked": "green", "landed": "dim"}
+_STATE_STYLE = {"parked": "dim", "takeoff": "yellow", "hold": "cyan", "tying": "magenta", "flown": "magenta", "winding": "magenta", "seating": "blue", "tension": "blue", "hanging": "blue", "locked": "green", "landed": "dim"}
 
 
 class MissionProgress:

@@ -22,13 +22,14 @@ from scipy.optimize import linear_sum_assignment
 from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
+from flyanchor.frames import invert_transform
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import WaypointSequencer
+from flyanchor.planner.tail_wind import TailWinder
 from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
-from flyanchor.recognition.anchor_observation import AnchorObservation
 from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
-from flyanchor.recognition.pipeline import recognise_anchors, recognise_targets
+from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
 from flyanchor.wire_drive.drive import (plan_moves, reference_along, straight_lengths_m, tension_distribution_force,
@@ -56,6 +57,7 @@ class MissionConfig(BaseModel):
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
+    take_up_tension_n: float = Field(1.0, gt=0.0, description="winch tension at which the slack between the exit and the target is taken up: the winch holds and the drone winds its tail (stack tail_wind) [N]")
     hang_tension_n: float = Field(8.0, gt=0.0, description="winch tension at which the wire is taut: the drone's motors go off and it hangs on its wire [N]")
     keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=0.242, description="a locked wire that falls below lock_tension_n while the others are tied is wound in at this speed [m/s]")
     keep_taut_hysteresis: float = Field(1.5, ge=1.0, description="... until its tension is back above lock_tension_n times this, then held [-]")
@@ -63,6 +65,7 @@ class MissionConfig(BaseModel):
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
+    tension_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
 
@@ -86,6 +89,7 @@ class Anchor:
     target_id: int | None = None
     sequencer: WaypointSequencer | None = None
     path_world: NDArray[np.float64] | None = None
+    winder: TailWinder | None = None  # winding the wire's tail onto the target after the tying path
     t_tying_start: float | None = None
     t_tying_done: float | None = None
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
@@ -140,8 +144,10 @@ class MissionRunner:
                 if known:  # a drone behind a bar shares its box with it: drop the bar's pixels
                     depth = mask_known_targets(depth, frame.intrinsics, frame.T_world_camera, [d.box_xyxy for d in dets],
                                                known, self.config.anchor_mask_margin_m)
-                obs = recognise_anchors(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
-                cands = np.array([o.p_world for o in obs if isinstance(o, AnchorObservation)]).reshape(-1, 3)
+                # every box's nearest clusters: each EKF's gate picks its own (the nearest one can be the
+                # target and the wire on it, in front of a drone behind it)
+                per_box = recognise_anchor_candidates(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
+                cands = np.array([o.p_world for obs in per_box for o in obs]).reshape(-1, 3)
         assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
         for a, j in zip(flying, assigned):
             if a.ekf.initialized:
@@ -174,6 +180,10 @@ class MissionRunner:
         w.command_length(max(0.05, w.read().paid_out_m - 1.0), self.config.keep_taut_speed_mps)
         a.rewinding = True
 
+    def _target(self, target_id: int) -> Any:
+        """The targets manager's current estimate of target ``target_id``."""
+        return next(t for t in self.targets.targets if t.id == target_id)
+
     def _known_capsules(self) -> list[KnownCapsule]:
         """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes)."""
         return [KnownCapsule.from_frame(t.T_world_target, t.diameter_m, t.visible_length_m) for t in self.targets.targets
@@ -189,9 +199,13 @@ class MissionRunner:
             return
         if a.state == "tying" and active and a.sequencer is not None:
             p_ref = a.sequencer.update(a.ekf.p_world, a.ekf.v_world)
-            if a.sequencer.done and a.t_tying_done is None:
-                a.t_tying_done = self.rig.time_s
-        elif a.state == "tension" and a.p_hold_world is not None:
+        elif a.state == "winding" and a.winder is not None and a.target_id is not None:
+            # winding the tail: a velocity set-point round the target, flown without the position loop
+            T_world_target = self._target(a.target_id).T_world_target
+            p_target = (invert_transform(T_world_target) @ np.append(a.ekf.p_world, 1.0))[:3]
+            link.send_rc(*a.pid.velocity_command(T_world_target[:3, :3] @ a.winder.update(p_target, self.dt), a.ekf.yaw_world).rc)
+            return
+        elif a.state in ("flown", "tension", "seating") and a.p_hold_world is not None:
             p_ref = a.p_hold_world  # hold where the tying flight ended while the slack is wound in
         else:
             p_ref = a.ekf.p_world  # hold: damp the velocity only
@@ -305,7 +319,7 @@ class MissionRunner:
             a.state, a.t_tying_start = "tying", self.rig.time_s
         best: dict[int, tuple[float, float]] = {}  # anchor → (closest distance to its last waypoint [m], when [s])
 
-        def finished(a: Anchor) -> bool:
+        def flown(a: Anchor) -> bool:
             seq = a.sequencer
             if seq is None:
                 return False
@@ -322,37 +336,57 @@ class MissionRunner:
                 return False
             return self.rig.time_s - t0 >= self.config.tying_stall_s
 
+        def finished(a: Anchor) -> bool:
+            # the path is flown; the drone holds where it ended (its own drift would otherwise carry it
+            # off) while the others finish and while the slack is wound in. The winch cannot shorten its
+            # tail (the wire between its last contact with the target and the anchor): the turns grip
+            # it once the wire is taut (measured: a drone seated 6 cm from the bar fell back to a 0.27 m
+            # tail when its motors went off); only the tail winding (stack tail_wind) shortens it
+            if a.state == "flown":
+                return True
+            if not flown(a):
+                return False
+            a.state, a.p_hold_world, a.t_tying_done = "flown", a.ekf.p_world.copy(), self.rig.time_s
+            return True
+
         self._until("tying", lambda: all(finished(a) for a in side), side)
-        for a in side:
-            # tensioning: the drone holds the place where its tying flight ended (its own drift would
-            # otherwise carry it off) while the slack is wound in. It cannot shorten its tail (the wire
-            # between the crossing and the anchor): the crossing grips it once the wire is taut (measured:
-            # a drone seated 6 cm from the bar fell back to a 0.27 m tail when its motors went off)
-            a.state = "tension"
-            a.p_hold_world = a.ekf.p_world.copy()
-            if a.t_tying_done is None:
-                a.t_tying_done = self.rig.time_s
         self._enter("tension " + ",".join(str(a.index) for a in side))
         for a in side:
+            a.state = "tension"
             w = self.rig.winches[a.index]
             w.command_length(max(0.05, w.read().paid_out_m - 3.0), self.config.wind_speed_mps)
-        pending = set(a.index for a in side)
+        wind_tail = self.stack.tail_wind.enabled
+
+        def hang(a: Anchor) -> None:
+            # the winch stops at once (winding on at the slack-take-up speed, a stiff wire overshoots:
+            # 35 N measured, and two such wires drag CubiX toward their bars); motors off
+            self.rig.winches[a.index].hold()
+            a.rewinding = False
+            self.rig.drones[a.index].emergency()
+            a.state, a.t_hang = "hanging", self.rig.time_s
 
         def locked() -> bool:
-            # a taut wire (hang_tension_n): the winch holds, motors off, the drone hangs on its wire;
-            # lock_settle_s later the wire is locked if it holds the lock tension, else it is wound in
-            # slowly until it does
+            # 1. the slack between the exit and the target is taken up (take_up_tension_n) and held: from
+            #    then on the turns grip the wire. 2. tail_wind: the drone winds its tail onto the target
+            #    (the turns stop the winch from shortening it, and the drone from pulling wire out). 3. the
+            #    wire is wound in slowly to hang_tension_n; motors off, the drone hangs on its wire.
+            #    4. lock_settle_s later the wire is locked if it holds the lock tension, else wound in
+            #    slowly until it does
             for a in side:
                 w = self.rig.winches[a.index]
                 T = w.read().tension_n
-                if a.index in pending and T >= self.config.hang_tension_n:
-                    # the winch stops at once: winding on at the slack-take-up speed, a stiff wire
-                    # overshoots (35 N measured) and two such wires drag CubiX toward their bars
-                    pending.discard(a.index)
-                    w.hold()
-                    self.rig.drones[a.index].emergency()
-                    a.state = "hanging"
-                    a.t_hang = self.rig.time_s
+                if a.state == "tension" and T >= (self.config.take_up_tension_n if wind_tail else self.config.hang_tension_n):
+                    if wind_tail:
+                        w.hold()
+                        radius = 0.5 * (self._target(a.target_id).diameter_m or 0.0)
+                        a.winder, a.state = TailWinder(radius, self.stack.tail_wind), "winding"
+                    else:
+                        hang(a)
+                elif a.state == "winding" and a.winder is not None and a.winder.done:
+                    a.state, a.p_hold_world, a.t_tying_done = "seating", a.ekf.p_world.copy(), self.rig.time_s
+                    self._wind_in_slowly(a)
+                elif a.state == "seating" and T >= self.config.hang_tension_n:
+                    hang(a)
                 elif a.state == "hanging" and self.rig.time_s - a.t_hang >= self.config.lock_settle_s:
                     if T >= self.config.lock_tension_n:
                         w.hold()
@@ -362,7 +396,7 @@ class MissionRunner:
                         self._wind_in_slowly(a)
             return all(a.state == "locked" for a in side)
 
-        self._until("tension", locked, side)
+        self._until("tension", locked, side, timeout_s=self.config.tension_timeout_s)
 
     def drive(self) -> None:
         """Drive CubiX on its locked wires (:mod:`flyanchor.wire_drive.drive`): one wire — climb toward

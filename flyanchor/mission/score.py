@@ -74,7 +74,10 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                         "max_error_m": float(np.max(e)) if e.size else None,
                         "flight_rmse_m": float(np.sqrt(np.mean(e_all**2))) if e_all.size else None,
                         "state": a.state, "target": a.target_id, "recognised": bool(a.ekf.initialized),
-                        "camera_fixes": int(a.ekf.n_camera_accepted), "drone_mode": world.drones[a.index].mode})
+                        "camera_fixes": int(a.ekf.n_camera_accepted), "drone_mode": world.drones[a.index].mode,
+                        # the tail winding after the tying path: turns flown, and whether it came in close
+                        "tail_wind_turns": None if a.winder is None else float(a.winder.turns),
+                        "tail_wind_reached": None if a.winder is None else bool(a.winder.reached)})
         if a.target_id is None:
             continue
         g = match[a.target_id]
@@ -84,14 +87,16 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(p_anchor))):
             # the simulation diverged (reported as the failure): the wire has no geometry left to judge
             wires.append({"anchor": a.index, "target": a.target_id, "truth": g.name, "tied": False, "wrap_turns": None,
-                          "crossing": False, "anchor_at_target": False, "time_to_tie_s": time_to_tie})
+                          "crossing": False, "anchor_at_target": False, "anchor_to_axis_m": None, "time_to_tie_s": time_to_tie})
             continue
         geo = wire_geometry(nodes, Capsule(g.p0_world, g.p1_world, g.radius_m))
-        at_target = distance_to_line(p_anchor, g.p0_world, g.p1_world) < 0.15
+        d_anchor = float(distance_to_line(p_anchor, g.p0_world, g.p1_world))
+        at_target = d_anchor < 0.15
         wires.append({
             "anchor": a.index, "target": a.target_id, "truth": g.name,
             "tied": bool(abs(geo.wrap_turns) >= 1.0 and geo.crossing and at_target and a.state == "locked"),
             "wrap_turns": float(geo.wrap_turns), "crossing": bool(geo.crossing), "anchor_at_target": bool(at_target),
+            "anchor_to_axis_m": d_anchor,
             "time_to_tie_s": time_to_tie,
         })
     cubix = np.asarray(rec.p_world_cubix) if rec.p_world_cubix else np.zeros((1, 3))

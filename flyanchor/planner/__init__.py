@@ -1,6 +1,7 @@
-"""Trajectory planning for flying anchors: the tying path around a bar and its waypoint sequencer."""
+"""Trajectory planning for flying anchors: the tying path around a bar, its waypoint sequencer and the tail winding after it."""
 
 from flyanchor.planner.sequencer import WaypointSequencer
+from flyanchor.planner.tail_wind import TailWindConfig, TailWinder, tail_wind_velocity
 from flyanchor.planner.tying import (
     N_WAYPOINTS,
     TyingPlanConfig,
@@ -23,6 +24,8 @@ from flyanchor.planner.tying import (
 
 __all__ = [
     "N_WAYPOINTS",
+    "TailWindConfig",
+    "TailWinder",
     "TyingPlanConfig",
     "WaypointSequencer",
     "WireBudget",
@@ -37,6 +40,7 @@ __all__ = [
     "plan_tying_path_target",
     "plan_tying_path_world",
     "sample_polyline",
+    "tail_wind_velocity",
     "tube_half_side_m",
     "winding_number_about_axis",
     "winding_number_world",

@@ -18,12 +18,13 @@ from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import box_to_points, depth_to_points, shrink_box
 from flyanchor.recognition.clustering import euclidean_cluster_labels, euclidean_clusters, nearest_cluster, voxel_downsample
 from flyanchor.recognition.detection import Detection, Detector
-from flyanchor.recognition.pipeline import RecognitionConfig, Recogniser, recognise_anchors, recognise_targets
+from flyanchor.recognition.pipeline import (RecognitionConfig, Recogniser, recognise_anchor_candidates, recognise_anchors,
+                                            recognise_targets)
 from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
 
 __all__ = [
     "AnchorObservation", "CameraIntrinsics", "Detection", "Detector", "RecognitionConfig", "Recogniser", "Rejected",
     "TargetObservation", "box_to_points", "depth_to_points", "estimate_anchor_position", "estimate_target_frame",
-    "euclidean_cluster_labels", "euclidean_clusters", "nearest_cluster", "recognise_anchors", "recognise_targets",
+    "euclidean_cluster_labels", "euclidean_clusters", "nearest_cluster", "recognise_anchor_candidates", "recognise_anchors", "recognise_targets",
     "shrink_box", "voxel_downsample",
 ]

@@ -67,6 +67,7 @@ class RecognitionConfig(BaseModel):
     use_circle_fit: bool = Field(False, description="try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)")
     min_anchor_points: int = Field(10, ge=1, description="fewest raw points in an anchor cluster [points]")
     border_margin_px: int | None = Field(2, ge=0, description="target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)")
+    anchor_candidate_clusters: int = Field(3, ge=1, le=16, description="recognise_anchor_candidates: clusters of an anchor box kept as candidates, nearest first [clusters]; the anchor EKFs' gates pick among them (a drone just behind its target shares the box with the target and the wire wrapped on it, whose cluster is nearer: measured 0.3 m camera fixes accepted in the cliff mission with the nearest cluster only)")
     anchor_surface_offset_m: float = Field(0.03, ge=0.0, allow_inf_nan=False, description="shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre")
     cluster_selection: Literal["nearest", "coverage"] = Field("coverage", description="which cluster of a target box is the target: 'nearest' = nearest to the camera (paper); 'coverage' = the nearest of the plausible cylinders that span the box about as well as the best one (see min_box_coverage, coverage_tolerance)")
     max_candidate_clusters: int = Field(6, ge=1, le=64, description="'coverage' selection: clusters of a target box tried, nearest first [clusters]")
@@ -361,6 +362,35 @@ def recognise_anchors(
                 seg.points_world, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m)
             )
         )
+    return out
+
+
+def recognise_anchor_candidates(
+    depth: ArrayLike,
+    boxes: Sequence[Detection] | ArrayLike,
+    intrinsics: CameraIntrinsics,
+    T_world_camera: ArrayLike,
+    config: RecognitionConfig = _DEFAULT_CONFIG,
+    *,
+    labels: Sequence[str] | None = None,
+    depth_scale: float | None = None,
+    executor: Executor | None = None,
+) -> list[list[AnchorObservation]]:
+    """Per anchor box (in order), positions [m; world] of up to ``anchor_candidate_clusters`` of its
+    clusters, nearest first (those with at least ``min_anchor_points``; empty when none): the caller
+    picks by its own prediction (e.g. :func:`~flyanchor.anchor_control.ekf.assign_observations`).
+    ``[0]`` is what :func:`recognise_anchors` returns. Arguments as :func:`recognise_targets`."""
+    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
+    dets = _as_detections(boxes, labels, "anchor")
+    p_camera = T[:3, 3]
+    segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
+                              executor, n_candidates=config.anchor_candidate_clusters)()
+    out: list[list[AnchorObservation]] = []
+    for det, seg in zip(dets, segments):
+        obs = [] if seg.reason else [
+            _estimate_anchor_position(pts, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m))
+            for pts in seg.candidates]
+        out.append([o for o in obs if isinstance(o, AnchorObservation)])
     return out
 
 
