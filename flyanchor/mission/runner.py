@@ -65,6 +65,7 @@ class MissionConfig(BaseModel):
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
+    tying_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tying flight: a side's paths with the extra turn took 43–47 s in four_frames and once more than phase_timeout_s (60 s: the mission failed in 'tying') [s]")
     tension_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
@@ -349,7 +350,7 @@ class MissionRunner:
             a.state, a.p_hold_world, a.t_tying_done = "flown", a.ekf.p_world.copy(), self.rig.time_s
             return True
 
-        self._until("tying", lambda: all(finished(a) for a in side), side)
+        self._until("tying", lambda: all(finished(a) for a in side), side, timeout_s=self.config.tying_timeout_s)
         self._enter("tension " + ",".join(str(a.index) for a in side))
         for a in side:
             a.state = "tension"
