@@ -134,7 +134,12 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 def cmd_config_dump(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.config import STACK_YAML_HEADER, StackConfig, dump_documented_yaml
 
-    text = dump_documented_yaml(StackConfig(), STACK_YAML_HEADER)
+    if args.mission:
+        from flyanchor.mission.runner import MISSION_YAML_HEADER, MissionConfig
+
+        text = dump_documented_yaml(MissionConfig(), MISSION_YAML_HEADER)
+    else:
+        text = dump_documented_yaml(StackConfig(), STACK_YAML_HEADER)
     if args.out:
         Path(args.out).write_text(text, encoding="utf-8")
     else:
@@ -171,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=30)
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=cmd_bench)
-    c = sub.add_parser("config-dump", help="print the default stack config as documented YAML")
+    c = sub.add_parser("config-dump", help="print the default stack config (or with --mission the mission config) as documented YAML")
     c.add_argument("--out", default=None)
+    c.add_argument("--mission", action="store_true", help="the mission config (flyanchor run --mission) instead of the stack config")
     c.set_defaults(func=cmd_config_dump)
     k = sub.add_parser("config-check", help="validate a stack config YAML")
     k.add_argument("file")

@@ -54,3 +54,20 @@ def test_config_check_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     bad.write_text("wire_drive:\n  t_max_n: 0\n", encoding="utf-8")
     assert main(["config-check", str(bad)]) == 2
     assert "wire_drive.t_max_n" in capsys.readouterr().out
+
+
+def test_shipped_mission_example_is_the_documented_default_and_loads(tmp_path) -> None:
+    from flyanchor.mission.runner import MISSION_YAML_HEADER, MissionConfig, default_scan_aims, load_mission_config
+
+    path = Path(__file__).resolve().parents[1] / "config" / "mission.example.yaml"
+    assert path.read_text(encoding="utf-8") == dump_documented_yaml(MissionConfig(), MISSION_YAML_HEADER), \
+        "run `flyanchor config-dump --mission --out config/mission.example.yaml`"
+    assert load_mission_config(path) == MissionConfig()
+    assert default_scan_aims(1) == [(2.0, 0.0, 1.4)] and len(default_scan_aims(4)) == 2
+    bad = tmp_path / "mission.yaml"
+    bad.write_text("tension_timeout_s: -3\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"mission.yaml.*tension_timeout_s.*-3"):
+        load_mission_config(bad)
+    # the CLI refuses it before building a world (exit 2, the error names file and field)
+    assert main(["run", "cliff", "--mission", str(bad), "--detector", "oracle", "--no-record", "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o" / "report.json").exists()

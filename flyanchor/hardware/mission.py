@@ -331,7 +331,12 @@ def cmd_run_hardware(args: argparse.Namespace, console: Any) -> int:
         return 2
     out = Path(args.out)
     try:
-        report = run_hardware_mission(args.hardware, out_dir=out, detector=args.detector, stack_config=args.config,
+        mission = None
+        if getattr(args, "mission", None) is not None:
+            from flyanchor.mission.runner import load_mission_config
+
+            mission = load_mission_config(args.mission)
+        report = run_hardware_mission(args.hardware, out_dir=out, detector=args.detector, stack_config=args.config, mission=mission,
                                       yes=bool(getattr(args, "yes", False)), show=lambda s: console.print(s, highlight=False),
                                       progress=lambda m: console.print(f"  {m}"))
     except HardwareSetupError as exc:

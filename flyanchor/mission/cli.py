@@ -89,7 +89,8 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         return 2
     with MissionProgress(console, f"flyanchor run {args.scene} seed {args.seed} ({args.detector})") as display:
         report = run_simulated_mission(args.scene, args.seed, detector=args.detector, link=args.link,
-                                       camera_rate_hz=args.camera_rate_hz, stack_config=args.config, out_dir=out,
+                                       camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
+                                       mission_config=args.mission, out_dir=out,
                                        record=record, figures=not args.no_figures, progress=display.message,
                                        display=display)
     _print_report(report, out, console)
@@ -115,7 +116,7 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
     def run_one(seed: int) -> dict[str, Any]:
         return run_simulated_mission(args.scene, seed, detector=args.detector, link=args.link,
                                      camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
-                                     out_dir=None if runs_dir is None else runs_dir / f"seed_{seed}", record=record,
+                                     mission_config=args.mission, out_dir=None if runs_dir is None else runs_dir / f"seed_{seed}", record=record,
                                      figures=runs_dir is not None)
 
     def on_run(seed: int, r: dict[str, Any]) -> None:
@@ -146,6 +147,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                         "the Tello SDK emulator on loopback (127.0.0.2, 127.0.0.3, ...; simulated time, not bit-deterministic)")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
+    p.add_argument("--mission", default=None, help="mission config YAML (phase timeouts, tensions, scan aims; "
+                                                  "see `flyanchor config-dump --mission`)")
     p.add_argument("--record-camera-hz", type=float, default=RecordingConfig().camera_rate_hz,
                    help="RGB / depth / detections / clusters rate in the MCAP recording [Hz]")
     p.add_argument("--record-state-hz", type=float, default=RecordingConfig().state_rate_hz,

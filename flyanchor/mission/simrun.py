@@ -119,8 +119,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     overrides the scene's camera rate. ``stack_config``: a YAML path, a
     :class:`~flyanchor.config.StackConfig` or None (the shipped default). ``out_dir``: where the outputs go (None = nothing written).
     ``record``: recording settings (None = no MCAP); ``figures``: write the PNGs (needs ``out_dir``).
-    ``mission_config`` (:class:`~flyanchor.mission.runner.MissionConfig`; default: scan both sides
-    when the scene has more than two drones, else the front) and ``world_config``
+    ``mission_config`` (:class:`~flyanchor.mission.runner.MissionConfig` or a YAML path; default: the
+    defaults, which scan both sides when the scene has more than two drones, else the front) and ``world_config``
     (:class:`~flyanchor.sim.world.SimWorldConfig`) override defaults. ``progress`` receives the runner's
     phase messages; ``display`` (e.g. :class:`~flyanchor.mission.progress.MissionProgress`) gets
     ``attach(rig, runner)``. After the runner stops, time runs on up to ``settle_timeout_s`` [s] so that
@@ -138,13 +138,15 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     from flyanchor.mission.mcap_writer import FoxgloveMcapWriter
     from flyanchor.mission.recorder import MissionRecorder
     from flyanchor.mission.report import check_report, write_json
-    from flyanchor.mission.runner import MissionConfig, MissionRunner
+    from flyanchor.mission.runner import MissionConfig, MissionRunner, load_mission_config
     from flyanchor.mission.score import TruthRecorder, score
     from flyanchor.sim.world import SimulationDiverged, SimWorld
 
     from flyanchor.config import StackConfig
 
     stack = stack_config if isinstance(stack_config, StackConfig) else load_stack_config(stack_config)
+    if isinstance(mission_config, (str, Path)):  # validated, like the stack config, before anything is built
+        mission_config = load_mission_config(mission_config)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -164,8 +166,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         rig.on_wait.append(truth)
         det = _build_detector(detector, model_path, world)
         if mission_config is None:
-            aims = [(2.0, 0.0, 1.4), (-2.0, 0.0, 1.4)] if len(world.drones) > 2 else [(2.0, 0.0, 1.4)]
-            mission_config = MissionConfig(scan_aims_cubix=aims)
+            mission_config = MissionConfig()
         runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
         recorder = MissionRecorder(world, record, writer)
         recorder.attach(rig, runner)
