@@ -15,8 +15,14 @@ axis for ``pull_time_s``; then the law is a velocity set-point (tangential speed
 push), flown without a position loop: the wire is the constraint that brings the drone in, and a position
 reference the wire will not let the drone reach would only wind up an integral and make it bounce
 on its wire (measured in the cliff mission: 0.16–0.34 m swings, the tail never wound on). The
-winding stops with the drone within ``stop_gap_m`` of the target's surface, behind and below it; when its motors go off it hangs
-on that short tail.
+winding stops with the drone within ``stop_gap_m`` of the target's surface, behind and below it;
+when its motors go off it hangs on that short tail.
+
+Status: experimental, off by default (``enabled``). On the simulated wire with a point-mass drone
+(``tests/test_sim_tail_wind.py``) a 0.32 m tail winds down to 0.06 m in 1.5 turns and the anchor
+then hangs 2 cm from the bar. In the MuJoCo missions (seed 0, oracle) the Tello on its tail is
+yanked about and the result is mixed: cliff anchor 0.26–0.29 m from the axis after the climb
+(0.44–0.46 m without), four_frames 0.40 / 0.32 / 0.48 / 0.17 m (≈ 0.3 m without).
 
 Target frame as in :mod:`flyanchor.planner.tying`: ``y`` along the bar, ``z`` up in the vertical
 plane, ``x`` toward the robot; angles are ``atan2(z, x)`` [rad].
