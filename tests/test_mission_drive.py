@@ -10,6 +10,8 @@ checked against what each move commanded; a tie that gives way must fail the dri
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -187,3 +189,54 @@ def test_a_locked_wire_that_relaxes_is_wound_taut_again_and_held() -> None:
     assert rig.winches[0].held and rig.winches[0].tension_n >= lock
     assert rig.winches[0].tension_n < 3.0 * lock  # not wound on once taut
     assert all(w.held for w in rig.winches[1:])
+
+
+def _bounce(damping_m_per_n: float, t_end_s: float = 4.0) -> np.ndarray:
+    """CubiX (8 kg) hanging on one elastic wire (7000 N/m, as the simulated wires) under its tie, kicked
+    at 0.3 m/s, the drive holding its position at 30 Hz with the given tension damping: tension [N]
+    every 0.1 ms. Integrated here (semi-implicit Euler), not quasi-static."""
+    from flyanchor.frames import make_transform
+    from flyanchor.wire_drive.drive import winch_speeds
+
+    k, dt, dt_c = 7000.0, 1e-4, 1.0 / 30.0
+    cfg = load_stack_config().drive.model_copy(update={"tension_damping_m_per_n": damping_m_per_n})
+    z_eq, tie = 1.0, np.array([[0.0, 0.0, 3.0]])
+    rest = (tie[0, 2] - z_eq) - MASS_KG * G / k
+    z, vz, v_cmd, rate, t_prev = z_eq, 0.3, 0.0, 0.0, None
+    alpha = dt_c / (cfg.tension_rate_filter_s + dt_c)
+    out = []
+    for i in range(int(t_end_s / dt)):
+        t = k * max(0.0, (tie[0, 2] - z) - rest)
+        if i % int(round(dt_c / dt)) == 0:  # the runner's filter and control law
+            if t_prev is not None:
+                rate += alpha * ((t - t_prev) / dt_c - rate)
+            t_prev = t
+            v_cmd = winch_speeds(make_transform(np.eye(3), [0.0, 0.0, z]), np.array([0.0, 0.0, z_eq]), np.zeros(3),
+                                 np.zeros((1, 3)), tie, np.array([t]), np.array([t]), cfg, 0.12,
+                                 tension_rate_nps=np.array([rate]))[0]
+        rest += v_cmd * dt
+        vz += (t / MASS_KG - G) * dt
+        z += vz * dt
+        out.append(t)
+    return np.array(out)
+
+
+def test_tension_damping_calms_a_body_bouncing_on_its_wire() -> None:
+    free, damped = _bounce(0.0), _bounce(load_stack_config().drive.tension_damping_m_per_n)
+    late = slice(len(free) // 2, None)
+    assert np.ptp(free[late]) > 250.0  # undamped: it keeps bouncing between ≈ 0 and 300 N
+    assert np.ptp(damped[late]) < 0.1 * np.ptp(free[late])
+    assert damped.max() < 0.5 * free.max() and damped.max() < 180.0
+
+
+def test_climb_speed_winds_the_remaining_gap_within_the_limits() -> None:
+    from flyanchor.wire_drive.drive import climb_speed
+
+    cfg = load_stack_config().drive  # gain 1.5 /s, tension limit 150 N
+    assert climb_speed(0.02, 80.0, 0.0, cfg, 0.12) == pytest.approx(-0.03)  # −gain · gap
+    assert climb_speed(0.5, 80.0, 0.0, cfg, 0.12) == pytest.approx(-0.12)  # clipped
+    assert climb_speed(-0.1, 80.0, 0.0, cfg, 0.12) == 0.0  # there: hold
+    assert climb_speed(0.5, 150.0, 0.0, cfg, 0.12) == 0.0  # at the limit: never wound further
+    assert climb_speed(0.0, 80.0, 1000.0, cfg, 0.12) == pytest.approx(cfg.tension_damping_m_per_n * 1000.0)  # damping pays out
+    with pytest.raises(ValueError, match="gap_m"):
+        climb_speed(math.nan, 80.0, 0.0, cfg, 0.12)

@@ -137,9 +137,13 @@ drive:
   max_winch_speed_mps: 0.12  # Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.
   compliance_m_per_n: 0.001  # Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).
   max_compliance_m: 0.15  # Largest length correction the compliance may make [m].
+  tension_damping_m_per_n: 4.0e-05  # Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.
+  tension_rate_filter_s: 0.05  # Time constant of the low-pass on the measured tension's rate [s].
   tension_limit_n: 150.0  # A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).
   settle_s: 2.0  # Time the reference stays at the end of a move before the next [s].
   single_wire_approach_m: 0.6  # With one wire: the climb brings the exit this far from the tie point (straight line) [m].
+  climb_extra_s: 20.0  # With one wire: after the climb's planned time, the reference waits at its goal this long at most while CubiX still comes closer (by 1 cm per climb_stall_s) [s].
+  climb_stall_s: 3.0  # See climb_extra_s [s].
   climb_tolerance_m: 0.15  # With one wire: the climb has failed when the exit ends farther than this beyond single_wire_approach_m [m].
   lift_m: 0.3  # With several wires: first lift the body this high above where it stands [m].
   step_m: 0.1  # With several wires: then move this far up, down, forward, back, left and right of the lifted pose and back [m].

@@ -34,8 +34,8 @@ from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
-from flyanchor.wire_drive.drive import (plan_moves, reference_along, straight_lengths_m, tension_distribution_force,
-                                        winch_speeds, with_position)
+from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
+                                        tension_distribution_force, winch_speeds, with_position)
 
 
 class MissionConfig(BaseModel):
@@ -432,13 +432,31 @@ class MissionRunner:
         T0 = self.rig.T_world_cubix()
         p_from = T0[:3, 3].copy()
         slack_since: dict[int, float] = {}
+        alpha = self.dt / (cfg.tension_rate_filter_s + self.dt)
+        tension_prev: NDArray[np.float64] | None = None
+        rate = np.zeros(len(locked))  # low-passed rate of the measured tensions [N/s]
         try:
             for move in plan_moves(T0, exits, ties, cfg):
                 self._enter(f"drive {move.name}")
                 t0 = self.rig.time_s
                 duration = float(np.linalg.norm(move.p_world_goal - p_from)) / cfg.speed_mps + cfg.settle_s
                 p_start_meas = self.rig.T_world_cubix()[:3, 3].copy()
-                while self.rig.time_s - t0 < duration:
+                best = (math.inf, t0)  # one wire: shortest exit → tie line so far [m], and when [s]
+
+                def climbing() -> bool:
+                    # one wire: past the move's time the reference waits at its goal while CubiX still
+                    # comes closer (a body dragged or bouncing lags), up to climb_extra_s
+                    nonlocal best
+                    if len(locked) != 1 or self.rig.time_s - t0 >= duration + cfg.climb_extra_s:
+                        return False
+                    gap = float(straight_lengths_m(self.rig.T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
+                    if gap <= 0.0:
+                        return False
+                    if gap < best[0] - 0.01:
+                        best = (gap, self.rig.time_s)
+                    return self.rig.time_s - best[1] < cfg.climb_stall_s
+
+                while self.rig.time_s - t0 < duration or climbing():
                     self.rig.wait(self.dt)
                     el = self.rig.time_s - t0
                     p_ref = reference_along(p_from, move.p_world_goal, el, cfg.speed_mps)
@@ -449,8 +467,16 @@ class MissionRunner:
                     # each wire's share of the weight; one wire alone cannot balance it (it drags CubiX): no compliance
                     share = (tension_distribution_force(wd, with_position(T_meas, p_ref), exits, ties)
                              if len(locked) > 1 else tension)
-                    v = winch_speeds(T_meas, p_ref, v_ref, exits, ties, tension, share, cfg,
-                                     min(cfg.max_winch_speed_mps, wd.max_speed_mps))
+                    # the tension's rate, low-passed: the winches damp CubiX bouncing on its wires
+                    if tension_prev is not None:
+                        rate = rate + alpha * ((tension - tension_prev) / self.dt - rate)
+                    tension_prev = tension
+                    v_max = min(cfg.max_winch_speed_mps, wd.max_speed_mps)
+                    if len(locked) == 1 and el >= duration:  # the climb's extra time: wind the exit to its tie
+                        gap = float(straight_lengths_m(T_meas, exits, ties)[0]) - cfg.single_wire_approach_m
+                        v = np.array([climb_speed(gap, float(tension[0]), float(rate[0]), cfg, v_max)])
+                    else:
+                        v = winch_speeds(T_meas, p_ref, v_ref, exits, ties, tension, share, cfg, v_max, tension_rate_nps=rate)
                     for a, s, vi in zip(locked, states, v):
                         # aim two periods ahead at |v|: the winch runs at that speed until the next command
                         target = float(np.clip(s.paid_out_m + 2.0 * vi * self.dt, 0.05, wd.max_length_m))

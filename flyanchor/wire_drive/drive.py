@@ -22,6 +22,7 @@ tie and the body goes wherever the wire takes it (up a wall, into the air under 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from flyanchor.frames import transform_points
-from flyanchor.validate import check_points, check_transform, check_vector
+from flyanchor.validate import check_points, check_positive, check_transform, check_vector
 from flyanchor.wire_drive.statics import WireDriveConfig, gravity_wrench, solve_tensions, structure_matrix
 
 
@@ -43,9 +44,13 @@ class DriveConfig(BaseModel):
     max_winch_speed_mps: float = Field(0.12, gt=0.0, le=0.242, description="Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.")
     compliance_m_per_n: float = Field(0.001, ge=0.0, le=0.1, description="Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).")
     max_compliance_m: float = Field(0.15, ge=0.0, le=1.0, description="Largest length correction the compliance may make [m].")
+    tension_damping_m_per_n: float = Field(4e-5, ge=0.0, le=1e-2, description="Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.")
+    tension_rate_filter_s: float = Field(0.05, ge=0.0, le=2.0, description="Time constant of the low-pass on the measured tension's rate [s].")
     tension_limit_n: float = Field(150.0, gt=0.0, description="A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).")
     settle_s: float = Field(2.0, ge=0.0, description="Time the reference stays at the end of a move before the next [s].")
     single_wire_approach_m: float = Field(0.6, gt=0.0, description="With one wire: the climb brings the exit this far from the tie point (straight line) [m].")
+    climb_extra_s: float = Field(20.0, ge=0.0, le=600.0, description="With one wire: after the climb's planned time, the reference waits at its goal this long at most while CubiX still comes closer (by 1 cm per climb_stall_s) [s].")
+    climb_stall_s: float = Field(3.0, gt=0.0, le=60.0, description="See climb_extra_s [s].")
     climb_tolerance_m: float = Field(0.15, gt=0.0, description="With one wire: the climb has failed when the exit ends farther than this beyond single_wire_approach_m [m].")
     lift_m: float = Field(0.3, ge=0.0, le=2.0, description="With several wires: first lift the body this high above where it stands [m].")
     step_m: float = Field(0.1, ge=0.0, le=1.0, description="With several wires: then move this far up, down, forward, back, left and right of the lifted pose and back [m].")
@@ -123,12 +128,14 @@ def reference_along(p_world_from: ArrayLike, p_world_to: ArrayLike, elapsed_s: f
 
 def winch_speeds(T_world_body_meas: ArrayLike, p_world_ref: ArrayLike, v_world_ref: ArrayLike,
                  p_body_exits: ArrayLike, p_world_ties: ArrayLike, tension_n: ArrayLike,
-                 tension_share_n: ArrayLike, config: DriveConfig, max_speed_mps: float) -> NDArray[np.float64]:
+                 tension_share_n: ArrayLike, config: DriveConfig, max_speed_mps: float,
+                 tension_rate_nps: ArrayLike | None = None) -> NDArray[np.float64]:
     """Signed winch speeds (m,) [m/s] (+ pays out, − winds in) for a measured body pose (4, 4), the
     reference position (3,) [m; world] and its velocity (3,) [m/s; world], exits (m, 3) [m; body],
-    ties (m, 3) [m; world], measured tensions (m,) [N] and each wire's share of the load (m,) [N]:
+    ties (m, 3) [m; world], measured tensions (m,) [N], each wire's share of the load (m,) [N] and
+    the (filtered) rate of the measured tensions (m,) [N/s] (None = 0):
 
-        v_i = dℓ_ref,i/dt + k_p·[(ℓ_ref,i − ℓ_meas,i) + c·(t_i − t_share,i)]
+        v_i = dℓ_ref,i/dt + k_p·[(ℓ_ref,i − ℓ_meas,i) + c·(t_i − t_share,i)] + b·dt_i/dt
 
     clipped to ±``max_speed_mps``; a wire at or above ``tension_limit_n`` is never wound in.
     """
@@ -149,10 +156,31 @@ def winch_speeds(T_world_body_meas: ArrayLike, p_world_ref: ArrayLike, v_world_r
     feed_forward = -(u @ v_ref)  # moving toward a tie shortens its wire
     comp = np.clip(config.compliance_m_per_n * (t - share), -config.max_compliance_m, config.max_compliance_m)
     v = feed_forward + config.gain_per_s * ((l_ref - l_meas) + comp)
+    if tension_rate_nps is not None:
+        rate = np.asarray(tension_rate_nps, dtype=np.float64)
+        if rate.shape != (m,) or not np.all(np.isfinite(rate)):
+            raise ValueError(f"tension_rate_nps must be {m} finite values, got {rate!r}")
+        v = v + config.tension_damping_m_per_n * rate
     v = np.clip(v, -max_speed_mps, max_speed_mps)
     over = t >= config.tension_limit_n
     v[over] = np.maximum(v[over], 0.0)  # never wind a wire that is over its limit
     return v
+
+
+def climb_speed(gap_m: float, tension_n: float, tension_rate_nps: float, config: DriveConfig, max_speed_mps: float) -> float:
+    """One wire, after the climb's planned time: the signed winch speed [m/s] (− winds in) that brings
+    the exit the remaining ``gap_m`` [m] (measured exit → tie line minus ``single_wire_approach_m``)
+    toward its tie, ``gain_per_s · gap`` clipped to ``max_speed_mps``, with the tension damping; never
+    winding at or above ``tension_limit_n``. Here the body's position no longer matters: a CubiX that
+    hangs tilted has reached its goal position with its exit still short of the tie (tree climb:
+    0.16 m short, the position loop at rest)."""
+    for name, v in (("gap_m", gap_m), ("tension_n", tension_n), ("tension_rate_nps", tension_rate_nps)):
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    v = -min(check_positive("max_speed_mps", max_speed_mps), config.gain_per_s * max(gap_m, 0.0))
+    v += config.tension_damping_m_per_n * tension_rate_nps
+    v = float(np.clip(v, -max_speed_mps, max_speed_mps))
+    return max(v, 0.0) if tension_n >= config.tension_limit_n else v
 
 
 def tension_distribution_force(config: WireDriveConfig, T_world_body: ArrayLike, p_body_exits: ArrayLike,
