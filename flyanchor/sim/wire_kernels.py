@@ -929,6 +929,16 @@ def _capsule_normal(d0: float, d1: float, d2: float, dist: float, ab: NDArray[np
 
 
 @njit(cache=True)
+def _apply_mean_pushes(p: NDArray[np.float64], acc: NDArray[np.float64], cnt: NDArray[np.float64]) -> None:
+    """Move each node of ``p`` (N, 3) by the mean of its pushes: ``acc`` (N, 3) summed pushes [m],
+    ``cnt`` (N,) how many; nodes without a push stay (in place)."""
+    for i in range(p.shape[0]):
+        if cnt[i] > 0:
+            for j in range(3):
+                p[i, j] += acc[i, j] / cnt[i]
+
+
+@njit(cache=True)
 def collide_capsule(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64], R: float,
                     radius: NDArray[np.float64], r_max: float, seg_max: float, self_contact_margin_m: float,
                     diameter_m: float, dyn: NDArray[np.bool_], cmask: NDArray[np.bool_], wk: NDArray[np.float64],
@@ -1022,10 +1032,7 @@ def collide_capsule(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[n
             for j in range(3):
                 acc[node, j] += c * nrm[q, j]
             cnt[node] += 1.0
-    for i in range(N):
-        if cnt[i] > 0:
-            for j in range(3):
-                p[i, j] += acc[i, j] / cnt[i]
+    _apply_mean_pushes(p, acc, cnt)
 
 
 @njit(cache=True)
@@ -1088,10 +1095,7 @@ def _push_segment_pairs(p: NDArray[np.float64], wk: NDArray[np.float64], I: NDAr
             for j in range(3):
                 acc[node, j] += c * nrm[q, j]
             cnt[node] += 1.0
-    for i in range(N):
-        if cnt[i] > 0:
-            for j in range(3):
-                p[i, j] += acc[i, j] / cnt[i]
+    _apply_mean_pushes(p, acc, cnt)
 
 
 @njit(cache=True)
