@@ -335,6 +335,18 @@ def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntri
     return next(ob for c, ob in plausible if c >= best - config.coverage_tolerance)
 
 
+def _anchor_segments(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
+                     T_world_camera: ArrayLike, config: RecognitionConfig, labels: Sequence[str] | None,
+                     depth_scale: float | None, executor: Executor | None,
+                     n_candidates: int) -> tuple[list[Detection], list[BoxSegment], NDArray[np.float64]]:
+    """Anchor boxes → (detections, their segments with up to ``n_candidates`` clusters, camera position (3,) [m; world])."""
+    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
+    dets = _as_detections(boxes, labels, "anchor")
+    segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
+                              executor, n_candidates=n_candidates)()
+    return dets, segments, T[:3, 3]
+
+
 def recognise_anchors(
     depth: ArrayLike,
     boxes: Sequence[Detection] | ArrayLike,
@@ -347,12 +359,9 @@ def recognise_anchors(
     executor: Executor | None = None,
 ) -> list[AnchorObservation | Rejected]:
     """Flying-anchor positions [m; world] of drone boxes (same arguments as :func:`recognise_targets`)."""
-    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
-    dets = _as_detections(boxes, labels, "anchor")
-    p_camera = T[:3, 3]
+    dets, segments, p_camera = _anchor_segments(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale,
+                                                executor, 1)
     out: list[AnchorObservation | Rejected] = []
-    segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
-                              executor)()
     for det, seg in zip(dets, segments):
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
@@ -380,11 +389,8 @@ def recognise_anchor_candidates(
     clusters, nearest first (those with at least ``min_anchor_points``; empty when none): the caller
     picks by its own prediction (e.g. :func:`~flyanchor.anchor_control.ekf.assign_observations`).
     ``[0]`` is what :func:`recognise_anchors` returns. Arguments as :func:`recognise_targets`."""
-    arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
-    dets = _as_detections(boxes, labels, "anchor")
-    p_camera = T[:3, 3]
-    segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
-                              executor, n_candidates=config.anchor_candidate_clusters)()
+    dets, segments, p_camera = _anchor_segments(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale,
+                                                executor, config.anchor_candidate_clusters)
     out: list[list[AnchorObservation]] = []
     for det, seg in zip(dets, segments):
         obs = [] if seg.reason else [
