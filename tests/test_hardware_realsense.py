@@ -101,13 +101,15 @@ def test_missing_recording_and_camera_are_reported(tmp_path) -> None:
 
 
 def test_playback_reprojects_depth_when_the_streams_differ(tmp_path) -> None:
-    frames, box = _frames(1)
+    # three frames (pyrealsense2's playback can drop one around the start: seen in clean-clone CI with a
+    # one-frame recording); the first that arrives is compared with the one it was recorded from
+    frames, box = _frames(3)
     path = tmp_path / "offset.db3"
     write_recording(path, frames, depth_to_color_m=(0.03, 0.0, 0.0))  # colour 3 cm to the side
     with RealSenseD455Source(bag_path=path) as src:
         assert src.aligned_by_reprojection
-        g = next(f for f in (src.read() for _ in range(5)) if f is not None)
-    f = frames[0]
+        g = next(f for f in (src.read() for _ in range(15)) if f is not None)
+    f = frames[int(round(float(np.median(g.rgb[..., 1])) / 40.0))]  # _frames marks frame k with green = 40·k
     assert g.depth_m.shape == f.depth_m.shape and g.intrinsics.width == K.width
     both = (g.depth_m > 0) & (f.depth_m > 0)
     assert both.mean() > 0.7
