@@ -4,7 +4,8 @@
 control_rate_hz: 30.0  # EKF / PID / rc rate [Hz]
 head_settle_s: 0.6  # wait after moving the head before using frames [s]
 scan_aims_cubix: null  # points the head looks at while scanning [m; CubiX frame]; null = the front (2, 0, 1.4) with up to two drones, else the front and the back (-2, 0, 1.4)
-scan_frames_per_aim: 10  # frames used per scan direction
+scan_views_deg: [[0.0, 0.0], [14.0, 0.0], [-14.0, 0.0], [14.0, 10.0], [-14.0, 10.0]]  # (pan, tilt) offsets [deg] of the views swept around each scan aim (tilt positive = up): the detector sees the scene from several directions (cliff: the bar at the image centre scored 0.08-0.24 in 3 of 20 seeds, below the 0.25 threshold, and 0.4-0.85 at 14 deg pan)
+scan_frames_per_aim: 6  # frames used per scan view
 max_target_tilt_deg: 25.0  # targets steeper than this are not tied to [deg]
 anchor_mask_margin_m: 0.05  # depth pixels in an anchor's box within this of a known target's surface are ignored (a drone behind a bar shares its box) [m]
 hover_height_m: 0.8  # climb above the helipad before recognition [m]

@@ -191,7 +191,7 @@ def test_a_locked_wire_that_relaxes_is_wound_taut_again_and_held() -> None:
     assert all(w.held for w in rig.winches[1:])
 
 
-def _bounce(damping_m_per_n: float, t_end_s: float = 4.0) -> np.ndarray:
+def _bounce(damping_m_per_n: float, t_end_s: float = 4.0, relief_mps_per_n: float | None = None) -> np.ndarray:
     """CubiX (8 kg) hanging on one elastic wire (7000 N/m, as the simulated wires) under its tie, kicked
     at 0.3 m/s, the drive holding its position at 30 Hz with the given tension damping: tension [N]
     every 0.1 ms. Integrated here (semi-implicit Euler), not quasi-static."""
@@ -200,6 +200,8 @@ def _bounce(damping_m_per_n: float, t_end_s: float = 4.0) -> np.ndarray:
 
     k, dt, dt_c = 7000.0, 1e-4, 1.0 / 30.0
     cfg = load_stack_config().drive.model_copy(update={"tension_damping_m_per_n": damping_m_per_n})
+    if relief_mps_per_n is not None:
+        cfg = cfg.model_copy(update={"tension_relief_mps_per_n": relief_mps_per_n})
     z_eq, tie = 1.0, np.array([[0.0, 0.0, 3.0]])
     rest = (tie[0, 2] - z_eq) - MASS_KG * G / k
     z, vz, v_cmd, rate, t_prev = z_eq, 0.3, 0.0, 0.0, None
@@ -222,11 +224,28 @@ def _bounce(damping_m_per_n: float, t_end_s: float = 4.0) -> np.ndarray:
 
 
 def test_tension_damping_calms_a_body_bouncing_on_its_wire() -> None:
-    free, damped = _bounce(0.0), _bounce(load_stack_config().drive.tension_damping_m_per_n)
+    free, damped = _bounce(0.0, relief_mps_per_n=0.0), _bounce(load_stack_config().drive.tension_damping_m_per_n)
     late = slice(len(free) // 2, None)
     assert np.ptp(free[late]) > 250.0  # undamped: it keeps bouncing between ≈ 0 and 300 N
     assert np.ptp(damped[late]) < 0.1 * np.ptp(free[late])
     assert damped.max() < 0.5 * free.max() and damped.max() < 180.0
+    # the relief alone (no damping) lets the jerks out above the 150 N limit: the peaks stay lower
+    relieved = _bounce(0.0)
+    assert relieved.max() < 0.8 * free.max()
+
+
+def test_winch_speeds_let_out_a_wire_over_the_tension_limit() -> None:
+    from flyanchor.wire_drive.drive import winch_speeds
+
+    cfg = load_stack_config().drive
+    T = np.eye(4)
+    exits = np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 0.2]])
+    ties = np.array([[1.0, 0.0, 2.0], [-1.0, 0.0, 2.0]])
+    p_ref = np.array([0.0, 0.0, 0.5])  # the reference above the body: both wires would wind in
+    tensions = np.array([100.0, cfg.tension_limit_n + 20.0])
+    v = winch_speeds(T, p_ref, np.zeros(3), exits, ties, tensions, tensions, cfg, 0.12)
+    assert v[0] < 0.0  # under the limit: winds toward the reference
+    assert v[1] == pytest.approx(20.0 * cfg.tension_relief_mps_per_n)  # over it: pays out
 
 
 def test_climb_speed_winds_the_remaining_gap_within_the_limits() -> None:
@@ -237,6 +256,9 @@ def test_climb_speed_winds_the_remaining_gap_within_the_limits() -> None:
     assert climb_speed(0.5, 80.0, 0.0, cfg, 0.12) == pytest.approx(-0.12)  # clipped
     assert climb_speed(-0.1, 80.0, 0.0, cfg, 0.12) == 0.0  # there: hold
     assert climb_speed(0.5, 150.0, 0.0, cfg, 0.12) == 0.0  # at the limit: never wound further
+    # over it: paid out in proportion to the excess (0.004 (m/s)/N), up to the speed limit
+    assert climb_speed(0.5, 165.0, 0.0, cfg, 0.12) == pytest.approx(15.0 * cfg.tension_relief_mps_per_n)
+    assert climb_speed(0.5, 250.0, 0.0, cfg, 0.12) == pytest.approx(0.12)
     assert climb_speed(0.0, 80.0, 1000.0, cfg, 0.12) == pytest.approx(cfg.tension_damping_m_per_n * 1000.0)  # damping pays out
     with pytest.raises(ValueError, match="gap_m"):
         climb_speed(math.nan, 80.0, 0.0, cfg, 0.12)

@@ -140,6 +140,7 @@ drive:
   tension_damping_m_per_n: 4.0e-05  # Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.
   tension_rate_filter_s: 0.05  # Time constant of the low-pass on the measured tension's rate [s].
   tension_limit_n: 150.0  # A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).
+  tension_relief_mps_per_n: 0.004  # Above tension_limit_n a wire pays out at least this fast per newton over [(m/s)/N] (0.004: the drive's 0.12 m/s at 30 N over), so a jerk (CubiX swinging under its tie as it tops the cliff) is let out instead of held; 0 = only stop winding.
   settle_s: 2.0  # Time the reference stays at the end of a move before the next [s].
   single_wire_approach_m: 0.6  # With one wire: the climb brings the exit this far from the tie point (straight line) [m].
   climb_extra_s: 20.0  # With one wire: after the climb's planned time, the reference waits at its goal this long at most while CubiX still comes closer (by 1 cm per climb_stall_s) [s].

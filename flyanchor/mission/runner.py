@@ -48,7 +48,12 @@ class MissionConfig(BaseModel):
     scan_aims_cubix: list[tuple[float, float, float]] | None = Field(
         None, description="points the head looks at while scanning [m; CubiX frame]; null = the front (2, 0, 1.4) "
                           "with up to two drones, else the front and the back (-2, 0, 1.4)")
-    scan_frames_per_aim: int = Field(10, ge=1, description="frames used per scan direction")
+    scan_views_deg: list[tuple[float, float]] = Field(
+        [(0.0, 0.0), (14.0, 0.0), (-14.0, 0.0), (14.0, 10.0), (-14.0, 10.0)], min_length=1,
+        description="(pan, tilt) offsets [deg] of the views swept around each scan aim (tilt positive = up): the "
+                    "detector sees the scene from several directions (cliff: the bar at the image centre scored "
+                    "0.08-0.24 in 3 of 20 seeds, below the 0.25 threshold, and 0.4-0.85 at 14 deg pan)")
+    scan_frames_per_aim: int = Field(6, ge=1, description="frames used per scan view")
     max_target_tilt_deg: float = Field(25.0, ge=0.0, le=90.0, description="targets steeper than this are not tied to [deg]")
     anchor_mask_margin_m: float = Field(0.05, ge=0.0, le=1.0, description="depth pixels in an anchor's box within this of a known target's surface are ignored (a drone behind a bar shares its box) [m]")
     hover_height_m: float = Field(0.8, gt=0.0, description="climb above the helipad before recognition [m]")
@@ -247,31 +252,41 @@ class MissionRunner:
 
     # -------------------------------------------------------------------------------- phases
     def scan(self) -> None:
+        """Sweep the head over ``scan_views_deg`` around each scan aim, feeding every frame's targets to
+        the targets manager; fails unless there are as many usable converged targets as drones."""
         self._enter("scan")
         T_wc = self.rig.T_world_cubix()
-        for aim in self.config.scan_aims_cubix if self.config.scan_aims_cubix is not None else default_scan_aims(len(self.anchors)):
-            self._aim((T_wc @ np.append(np.asarray(aim, float), 1.0))[:3])
-            self.rig.wait(self.config.head_settle_s)
-            used = 0
-            t0 = self.rig.time_s
-            while used < self.config.scan_frames_per_aim:
-                if self.rig.time_s - t0 > self.config.phase_timeout_s:
-                    raise PhaseFailure("scan", None, "no camera frames")
-                self.rig.wait(self.dt)
-                frame = self.rig.camera.read()
-                if frame is None:
-                    continue
-                used += 1
-                dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
-                for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
-                    if isinstance(ob, RecognisedTarget):
-                        self.targets.observe(TargetObservation(ob.p_world, ob.q_world_xyzw, label=ob.label,
-                                                               diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m))
-                self.targets.predict(self.dt)
+        aims = self.config.scan_aims_cubix if self.config.scan_aims_cubix is not None else default_scan_aims(len(self.anchors))
+        for aim in aims:
+            p_world_aim = (T_wc @ np.append(np.asarray(aim, float), 1.0))[:3]
+            pan0, tilt0 = head_angles_to(T_wc, self.rig.p_cubix_head(), p_world_aim)
+            for d_pan_deg, d_tilt_deg in self.config.scan_views_deg:
+                self.rig.point_head(pan0 + math.radians(d_pan_deg), tilt0 + math.radians(d_tilt_deg))
+                self.rig.wait(self.config.head_settle_s)
+                self._scan_view()
         usable = self._usable_targets()
         if len(usable) < len(self.anchors):
             raise PhaseFailure("scan", None, f"found {len(usable)} usable converged targets "
                                f"(of {len(self.targets.targets)} seen), need {len(self.anchors)}")
+
+    def _scan_view(self) -> None:
+        """Use ``scan_frames_per_aim`` frames of the head's current view: detections → targets."""
+        used = 0
+        t0 = self.rig.time_s
+        while used < self.config.scan_frames_per_aim:
+            if self.rig.time_s - t0 > self.config.phase_timeout_s:
+                raise PhaseFailure("scan", None, "no camera frames")
+            self.rig.wait(self.dt)
+            frame = self.rig.camera.read()
+            if frame is None:
+                continue
+            used += 1
+            dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
+            for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
+                if isinstance(ob, RecognisedTarget):
+                    self.targets.observe(TargetObservation(ob.p_world, ob.q_world_xyzw, label=ob.label,
+                                                           diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m))
+            self.targets.predict(self.dt)
 
     def _usable_targets(self) -> list:
         out = []

@@ -13,7 +13,8 @@ winch speed — with a tension compliance ``c`` [m/N]: a wire pulling more than 
 of the weight (:func:`tension_distribution_force`) pays out a little, one pulling less winds in.
 Without it, four wires whose tie points are known only to a few centimetres pull the body against
 each other — in the simulator the wires wound by equal lengths reached 167 N and two ties slipped
-off. A wire at or above ``tension_limit_n`` is never wound further.
+off. A wire at or above ``tension_limit_n`` is never wound further, and pays out in proportion to
+the excess (a software slip clutch that keeps jerks below the winches' 180 N).
 
 With a single wire (cliff, tree) only the exit–tie distance is controlled (the caller then passes
 the measured tension as the share: no compliance); the reference moves the exit straight toward the
@@ -47,6 +48,7 @@ class DriveConfig(BaseModel):
     tension_damping_m_per_n: float = Field(4e-5, ge=0.0, le=1e-2, description="Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.")
     tension_rate_filter_s: float = Field(0.05, ge=0.0, le=2.0, description="Time constant of the low-pass on the measured tension's rate [s].")
     tension_limit_n: float = Field(150.0, gt=0.0, description="A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).")
+    tension_relief_mps_per_n: float = Field(0.004, ge=0.0, le=0.1, description="Above tension_limit_n a wire pays out at least this fast per newton over [(m/s)/N] (0.004: the drive's 0.12 m/s at 30 N over), so a jerk (CubiX swinging under its tie as it tops the cliff) is let out instead of held; 0 = only stop winding.")
     settle_s: float = Field(2.0, ge=0.0, description="Time the reference stays at the end of a move before the next [s].")
     single_wire_approach_m: float = Field(0.6, gt=0.0, description="With one wire: the climb brings the exit this far from the tie point (straight line) [m].")
     climb_extra_s: float = Field(20.0, ge=0.0, le=600.0, description="With one wire: after the climb's planned time, the reference waits at its goal this long at most while CubiX still comes closer (by 1 cm per climb_stall_s) [s].")
@@ -137,7 +139,8 @@ def winch_speeds(T_world_body_meas: ArrayLike, p_world_ref: ArrayLike, v_world_r
 
         v_i = dℓ_ref,i/dt + k_p·[(ℓ_ref,i − ℓ_meas,i) + c·(t_i − t_share,i)] + b·dt_i/dt
 
-    clipped to ±``max_speed_mps``; a wire at or above ``tension_limit_n`` is never wound in.
+    clipped to ±``max_speed_mps``; a wire at or above ``tension_limit_n`` is never wound in and pays
+    out at least ``tension_relief_mps_per_n`` per newton over it.
     """
     T = check_transform("T_world_body_meas", T_world_body_meas)
     t = np.asarray(tension_n, dtype=np.float64)
@@ -161,9 +164,16 @@ def winch_speeds(T_world_body_meas: ArrayLike, p_world_ref: ArrayLike, v_world_r
         if rate.shape != (m,) or not np.all(np.isfinite(rate)):
             raise ValueError(f"tension_rate_nps must be {m} finite values, got {rate!r}")
         v = v + config.tension_damping_m_per_n * rate
-    v = np.clip(v, -max_speed_mps, max_speed_mps)
-    over = t >= config.tension_limit_n
-    v[over] = np.maximum(v[over], 0.0)  # never wind a wire that is over its limit
+    return np.array([_relieve(float(vi), float(ti), config, max_speed_mps) for vi, ti in zip(v, t)])
+
+
+def _relieve(v_mps: float, tension_n: float, config: DriveConfig, max_speed_mps: float) -> float:
+    """Clip a signed winch speed [m/s] to ±``max_speed_mps``; a wire at or above ``tension_limit_n``
+    [N] is never wound and pays out at least ``tension_relief_mps_per_n`` per newton over."""
+    v = float(np.clip(v_mps, -max_speed_mps, max_speed_mps))
+    over = tension_n - config.tension_limit_n
+    if over >= 0.0:
+        v = max(v, min(max_speed_mps, config.tension_relief_mps_per_n * over))
     return v
 
 
@@ -171,7 +181,7 @@ def climb_speed(gap_m: float, tension_n: float, tension_rate_nps: float, config:
     """One wire, after the climb's planned time: the signed winch speed [m/s] (− winds in) that brings
     the exit the remaining ``gap_m`` [m] (measured exit → tie line minus ``single_wire_approach_m``)
     toward its tie, ``gain_per_s · gap`` clipped to ``max_speed_mps``, with the tension damping; never
-    winding at or above ``tension_limit_n``. Here the body's position no longer matters: a CubiX that
+    winding at or above ``tension_limit_n`` (and paying out above it, as in :func:`winch_speeds`). Here the body's position no longer matters: a CubiX that
     hangs tilted has reached its goal position with its exit still short of the tie (tree climb:
     0.16 m short, the position loop at rest)."""
     for name, v in (("gap_m", gap_m), ("tension_n", tension_n), ("tension_rate_nps", tension_rate_nps)):
@@ -179,8 +189,7 @@ def climb_speed(gap_m: float, tension_n: float, tension_rate_nps: float, config:
             raise ValueError(f"{name} must be finite, got {v!r}")
     v = -min(check_positive("max_speed_mps", max_speed_mps), config.gain_per_s * max(gap_m, 0.0))
     v += config.tension_damping_m_per_n * tension_rate_nps
-    v = float(np.clip(v, -max_speed_mps, max_speed_mps))
-    return max(v, 0.0) if tension_n >= config.tension_limit_n else v
+    return _relieve(v, tension_n, config, max_speed_mps)
 
 
 def tension_distribution_force(config: WireDriveConfig, T_world_body: ArrayLike, p_body_exits: ArrayLike,
