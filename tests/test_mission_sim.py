@@ -45,3 +45,37 @@ def test_target_out_of_wire_reach_is_refused_before_take_off(cliff: SimWorld) ->
     log = runner.run()
     assert log["failure"]["phase"] == "plan" and "out of wire reach" in log["failure"]["reason"]
     assert all(d.mode == "landed" for d in cliff.drones)
+
+
+
+class _BlindCentre:
+    """Oracle boxes, less any box whose centre lies within 6 % of the image width of its vertical
+    midline: the failure the shipped YOLO showed on the cliff (a bar looked at straight on scored
+    0.08-0.34 in some seeds, 0.7-0.85 from 14° to the side). At this seed the bar's box centre is at
+    0.52 of the width in the straight view, 0.42-0.63 in the side views."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def detect(self, rgb):
+        w = rgb.shape[1]
+        out = []
+        for d in self.inner.detect(rgb):
+            x0, y0, x1, y1 = d.box_xyxy
+            if abs(0.5 * (x0 + x1) / w - 0.5) >= 0.06:
+                out.append(d)
+        return out
+
+
+def test_the_scan_sweep_finds_a_bar_the_detector_misses_at_the_image_centre(cliff: SimWorld) -> None:
+    det = _BlindCentre(OracleDetector.from_scene(cliff.camera, cliff.data, cliff.index))
+    centre_only = MissionRunner(SimRig(cliff), det, StackConfig(), MissionConfig(scan_views_deg=[(0.0, 0.0)]))
+    with pytest.raises(PhaseFailure, match="found 0 usable"):
+        centre_only.scan()
+    swept = MissionRunner(SimRig(cliff), det, StackConfig(), MissionConfig())  # the default sweep
+    swept.scan()
+    (truth,) = [t for t in cliff.index.targets if t.is_target]
+    (est,) = [t for t in swept.targets.targets if t.converged]
+    assert distance_to_line(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
+    axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
+    assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
