@@ -106,13 +106,16 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         crossing_laid = bool(wire_geometry(laid, cap).crossing) if laid is not None and np.all(np.isfinite(laid)) else False
         d_anchor = float(distance_to_line(p_anchor, g.p0_world, g.p1_world))
         at_target = d_anchor < 0.15
-        crossing = bool(geo.crossing or crossing_laid)
+        # ... or the one the anchor is caught on: the simulator's hook catch needs the wire's earlier
+        # part across the anchor's tail at the hook, the two parts held apart by the hook itself
+        caught = bool(world.truth.anchor_caught(a.index))
+        crossing = bool(geo.crossing or crossing_laid or caught)
         wires.append({
             "anchor": a.index, "target": a.target_id, "truth": g.name,
             "tied": bool(abs(geo.wrap_turns) >= 1.0 and crossing and at_target and a.state == "locked"),
             "wrap_turns": float(geo.wrap_turns), "crossing": crossing, "crossing_laid": crossing_laid,
             "crossing_now": bool(geo.crossing), "anchor_at_target": bool(at_target),
-            "anchor_caught": world.truth.anchor_caught(a.index), "anchor_to_axis_m": d_anchor,
+            "anchor_caught": caught, "anchor_to_axis_m": d_anchor,
             "time_to_tie_s": time_to_tie,
         })
     cubix = np.asarray(rec.p_world_cubix) if rec.p_world_cubix else np.zeros((1, 3))

@@ -31,7 +31,10 @@ physics), never at the plan that produced it. A tie (the paper's method) needs t
 
 ``tied`` = wrap ∧ crossing ∧ hold: wrap and hold judged on the wire's state *after* the hold test;
 the crossing must exist in the wire the drone laid (before) or after the hold (a crossing pulled
-tight can end up with its two parts side by side).
+tight can end up with its two parts side by side), or the wire's hook catch must have fired
+(:attr:`flyanchor.sim.wire.Wire.anchor_caught`: the hook jammed against the wire's earlier part
+crossing its own tail at ≥ ``hook_catch_min_angle_deg`` — a crossing whose two parts the hook keeps
+up to its own size apart, more than ``crossing_tol_m``).
 """
 
 from __future__ import annotations
@@ -296,7 +299,7 @@ def judge_tie(
     reasons = []
     if abs(after.wrap_turns) < min_turns:
         reasons.append(f"wire wraps {after.wrap_turns:+.2f} turns < {min_turns}")
-    if not (before.crossing or after.crossing):
+    if not (before.crossing or after.crossing or w.anchor_caught):
         reasons.append("no crossing of the wire near the bar")
     if not tension_ok or t_mean < 0.8 * hold_tension_n:
         reasons.append(
