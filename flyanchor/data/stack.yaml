@@ -54,6 +54,15 @@ targets:
   label_association: vote  # 'strict': an observation only updates a target of the same label (when both are known); 'vote': labels do not gate association (position and axis do) and a target's label is its observations' most frequent one, so a detector's label flips cannot register duplicate targets on one bar.
   association: axis  # How c_target is measured: 'point' = distance between frame origins (the paper); 'axis' = distance to the known target's axis segment (its visible length along y), so a partly visible piece of a long bar is not registered as a new target.
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
+# CubiX's V-SLAM drift estimated from the mapped targets seen again after the scan
+relocalise:
+  enabled: true  # Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it.
+  drift_density_m_per_sqrt_s: 0.002  # Random-walk density of the V-SLAM position drift per axis [m/√s] (the simulated T265's: 0.002).
+  meas_sigma_m: 0.01  # 1σ noise of a re-observed target's position across its axis [m] (scan observations scatter by ≈ 5-10 mm).
+  gate_distance_m: 0.15  # An observation is associated with a map target whose axis line passes within this of it [m] ...
+  gate_axis_deg: 20.0  # ... and whose axis is within this of the observation's [deg].
+  gate_chi2: 13.8  # Innovations with a squared Mahalanobis distance above this (2 degrees of freedom; 13.8 ≈ p 0.001) are rejected [-].
+  max_drift_m: 0.3  # Largest drift the estimate may reach [m] (beyond it the estimate is clipped: a wrong association, not drift).
 # tying trajectory planner
 planner:
   clearance_m: 0.1  # Free gap kept between the bar surface and the drone's hull [m].

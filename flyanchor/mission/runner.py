@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
 
 from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
@@ -34,6 +35,7 @@ from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
+from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
                                         tension_distribution_force, winch_speeds, with_position)
 
@@ -142,19 +144,27 @@ class MissionRunner:
         self.phase = "init"
         self.phase_log: list[tuple[str, float]] = []
         self.drive_log: list[dict[str, Any]] = []  # one entry per drive move (stack side: commanded, measured)
+        #: V-SLAM drift against the target map, from targets seen again after the scan (None until then, or off)
+        self.reloc: MapRelocaliser | None = None
+        self.reloc_t_last_s: float | None = None  # when a sighting last updated it [s]
 
     # -------------------------------------------------------------------------------- helpers
+    def _T_world_cubix(self) -> NDArray[np.float64]:
+        """CubiX's V-SLAM pose (4, 4), in the target map's frame once the drift is being estimated."""
+        T = self.rig.T_world_cubix()
+        return self.reloc.correct_transform(T) if self.reloc is not None else T
+
     def _enter(self, phase: str) -> None:
         self.phase = phase
         self.phase_log.append((phase, self.rig.time_s))
         self.progress(f"{self.rig.time_s:6.1f} s  {phase}")
 
     def _aim(self, p_world: NDArray[np.float64]) -> None:
-        pan, tilt = head_angles_to(self.rig.T_world_cubix(), self.rig.p_cubix_head(), p_world)
+        pan, tilt = head_angles_to(self._T_world_cubix(), self.rig.p_cubix_head(), p_world)
         self.rig.point_head(pan, tilt)
 
     def _p_world_exit(self, i: int) -> NDArray[np.float64]:
-        return (self.rig.T_world_cubix() @ np.append(self.rig.p_cubix_exit(i), 1.0))[:3]
+        return (self._T_world_cubix() @ np.append(self.rig.p_cubix_exit(i), 1.0))[:3]
 
     def _tick(self, active: list[Anchor]) -> None:
         """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
@@ -163,17 +173,22 @@ class MissionRunner:
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
         frame = self.rig.camera.read()
         cands = np.zeros((0, 3))
+        if self.reloc is not None:
+            self.reloc.predict(self.dt)
         if frame is not None and flying:
-            dets = [d for d in self.detector.detect(frame.rgb) if d.label == "anchor"]
+            all_dets = self.detector.detect(frame.rgb)
+            self._relocalise(frame, [d for d in all_dets if d.label in ("bar", "branch")])
+            T_world_camera = self.reloc.correct_transform(frame.T_world_camera) if self.reloc is not None else frame.T_world_camera
+            dets = [d for d in all_dets if d.label == "anchor"]
             if dets:
                 depth = frame.depth_m
                 known = self._known_capsules()
                 if known:  # a drone behind a bar shares its box with it: drop the bar's pixels
-                    depth = mask_known_targets(depth, frame.intrinsics, frame.T_world_camera, [d.box_xyxy for d in dets],
+                    depth = mask_known_targets(depth, frame.intrinsics, T_world_camera, [d.box_xyxy for d in dets],
                                                known, self.config.anchor_mask_margin_m)
                 # every box's nearest clusters: each EKF's gate picks its own (the nearest one can be the
                 # target and the wire on it, in front of a drone behind it)
-                per_box = recognise_anchor_candidates(depth, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition)
+                per_box = recognise_anchor_candidates(depth, dets, frame.intrinsics, T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for obs in per_box for o in obs]).reshape(-1, 3)
         assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
         for a, j in zip(flying, assigned):
@@ -184,6 +199,16 @@ class MissionRunner:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
         for a in flying:
             self._control(a, a in active)
+
+    def _relocalise(self, frame: Any, target_dets: list) -> None:
+        """Targets seen again in ``frame`` (their boxes ``target_dets``) update the V-SLAM drift estimate."""
+        if self.reloc is None or not target_dets:
+            return
+        for ob in recognise_targets(frame.depth_m, target_dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
+            if isinstance(ob, RecognisedTarget):
+                R = Rotation.from_quat(ob.q_world_xyzw).as_matrix()
+                if self.reloc.update(ob.p_world, R[:, 1]):
+                    self.reloc_t_last_s = self.rig.time_s
 
     def _keep_locked_taut(self) -> None:
         """While other anchors launch and tie, each locked wire is kept taut: a held winch keeps its
@@ -255,7 +280,7 @@ class MissionRunner:
         """Sweep the head over ``scan_views_deg`` around each scan aim, feeding every frame's targets to
         the targets manager; fails unless there are as many usable converged targets as drones."""
         self._enter("scan")
-        T_wc = self.rig.T_world_cubix()
+        T_wc = self._T_world_cubix()
         aims = self.config.scan_aims_cubix if self.config.scan_aims_cubix is not None else default_scan_aims(len(self.anchors))
         for aim in aims:
             p_world_aim = (T_wc @ np.append(np.asarray(aim, float), 1.0))[:3]
@@ -268,6 +293,9 @@ class MissionRunner:
         if len(usable) < len(self.anchors):
             raise PhaseFailure("scan", None, f"found {len(usable)} usable converged targets "
                                f"(of {len(self.targets.targets)} seen), need {len(self.anchors)}")
+        if self.stack.relocalise.enabled:  # the map is fixed from here on: the targets become landmarks
+            self.reloc = MapRelocaliser([MapTarget(t.p_world, t.T_world_target[:3, 1]) for t in self.targets.targets
+                                         if t.converged], self.stack.relocalise)
 
     def _scan_view(self) -> None:
         """Use ``scan_frames_per_aim`` frames of the head's current view: detections → targets."""
@@ -301,7 +329,7 @@ class MissionRunner:
         wire budget checked before anything takes off."""
         self._enter("plan")
         usable = self._usable_targets()
-        T_wc = self.rig.T_world_cubix()
+        T_wc = self._T_world_cubix()
         pads = np.array([(T_wc @ self.rig.T_cubix_init(a.index))[:3, 3] for a in self.anchors])
         cost = np.array([[np.linalg.norm(pads[i] - t.p_world) for t in usable] for i in range(len(pads))])
         rows, cols = linear_sum_assignment(cost)
@@ -330,7 +358,7 @@ class MissionRunner:
             self._enter(f"launch anchor {a.index}")
             self.rig.winches[a.index].command_length(self._wire_need[a.index], 0.242)
             self._until("pay out", lambda a=a: self.rig.winches[a.index].read().paid_out_m >= self._wire_need[a.index] - 0.01, [], a.index)
-            T_init = self.rig.T_world_cubix() @ self.rig.T_cubix_init(a.index)
+            T_init = self._T_world_cubix() @ self.rig.T_cubix_init(a.index)
             self._aim(T_init[:3, 3] + T_init[:3, 2] * self.config.hover_height_m)
             self.rig.drones[a.index].takeoff()
             a.state = "takeoff"
@@ -457,7 +485,7 @@ class MissionRunner:
         cfg, wd = self.stack.drive, self.stack.wire_drive
         exits = np.array([self.rig.p_cubix_exit(a.index) for a in locked])
         ties = np.array([a.p_world_tie for a in locked])
-        T0 = self.rig.T_world_cubix()
+        T0 = self._T_world_cubix()
         p_from = T0[:3, 3].copy()
         slack_since: dict[int, float] = {}
         alpha = self.dt / (cfg.tension_rate_filter_s + self.dt)
@@ -468,7 +496,7 @@ class MissionRunner:
                 self._enter(f"drive {move.name}")
                 t0 = self.rig.time_s
                 duration = float(np.linalg.norm(move.p_world_goal - p_from)) / cfg.speed_mps + cfg.settle_s
-                p_start_meas = self.rig.T_world_cubix()[:3, 3].copy()
+                p_start_meas = self._T_world_cubix()[:3, 3].copy()
                 best = (math.inf, t0)  # one wire: shortest exit → tie line so far [m], and when [s]
 
                 def climbing() -> bool:
@@ -477,7 +505,7 @@ class MissionRunner:
                     nonlocal best
                     if len(locked) != 1 or self.rig.time_s - t0 >= duration + cfg.climb_extra_s:
                         return False
-                    gap = float(straight_lengths_m(self.rig.T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
+                    gap = float(straight_lengths_m(self._T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
                     if gap <= 0.0:
                         return False
                     if gap < best[0] - 0.01:
@@ -489,7 +517,7 @@ class MissionRunner:
                     el = self.rig.time_s - t0
                     p_ref = reference_along(p_from, move.p_world_goal, el, cfg.speed_mps)
                     v_ref = (reference_along(p_from, move.p_world_goal, el + self.dt, cfg.speed_mps) - p_ref) / self.dt
-                    T_meas = self.rig.T_world_cubix()
+                    T_meas = self._T_world_cubix()
                     states = [self.rig.winches[a.index].read() for a in locked]
                     tension = np.array([s.tension_n for s in states])
                     # each wire's share of the weight; one wire alone cannot balance it (it drags CubiX): no compliance
@@ -516,7 +544,7 @@ class MissionRunner:
                         elif self.rig.time_s - slack_since.setdefault(a.index, self.rig.time_s) >= self.config.slip_time_s:
                             raise PhaseFailure("drive", a.index, f"wire {a.index} went slack while driving ({T:.1f} N for "
                                                f"{self.config.slip_time_s:g} s): the tie slipped off its target")
-                p_end = self.rig.T_world_cubix()[:3, 3]
+                p_end = self._T_world_cubix()[:3, 3]
                 self.drive_log.append({"move": move.name, "t_start_s": t0, "t_end_s": self.rig.time_s,
                                        "commanded_m": (move.p_world_goal - p_from).tolist(),
                                        "measured_m": (p_end - p_start_meas).tolist(),
@@ -524,7 +552,7 @@ class MissionRunner:
                 p_from = move.p_world_goal
             if len(locked) == 1 and self.drive_log:
                 # one wire: the climb ends when the exit has come up to its tie
-                short = float(straight_lengths_m(self.rig.T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
+                short = float(straight_lengths_m(self._T_world_cubix(), exits, ties)[0]) - cfg.single_wire_approach_m
                 if short > cfg.climb_tolerance_m:
                     raise PhaseFailure("drive", locked[0].index, f"CubiX stopped {short:.2f} m short of its climb "
                                        f"(wire at {self.rig.winches[locked[0].index].read().tension_n:.0f} N)")
@@ -540,7 +568,7 @@ class MissionRunner:
             self.assign_and_plan()
             self.rig.set_helipads(True)
             self.rig.wait(1.0)
-            T_wc = self.rig.T_world_cubix()
+            T_wc = self._T_world_cubix()
             front = [a for a in self.anchors if (T_wc @ self.rig.T_cubix_init(a.index))[0, 3] >= T_wc[0, 3]]
             back = [a for a in self.anchors if a not in front]
             for side in (front, back):

@@ -24,6 +24,8 @@ class TruthRecorder:
     t_s: list[float] = field(default_factory=list)
     p_world_drones: list[NDArray[np.float64]] = field(default_factory=list)
     p_world_cubix: list[NDArray[np.float64]] = field(default_factory=list)
+    #: CubiX's true V-SLAM drift (3,) [m; world] at each sample.
+    vslam_drift_m: list[NDArray[np.float64]] = field(default_factory=list)
     max_tension_n: float = 0.0
     max_paid_out_m: float = 0.0
     #: The runner whose anchors' tying flights are watched (set once it exists; read-only).
@@ -40,6 +42,7 @@ class TruthRecorder:
         self.t_s.append(w.t)
         self.p_world_drones.append(np.array([w.truth.p_world_drone(i) for i in range(len(w.drones))]))
         self.p_world_cubix.append(w.truth.T_world_cubix()[:3, 3].copy())
+        self.vslam_drift_m.append(w.truth.vslam_drift_m())
         for i in range(len(w.wires)):
             self.max_tension_n = max(self.max_tension_n, w.truth.wire_tension_n(i))
             self.max_paid_out_m = max(self.max_paid_out_m, w.winches[i].paid_out_m)
@@ -130,5 +133,16 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
     drive = {"completed": log["failure"] is None, "displacement_m": float(np.linalg.norm(cubix[-1] - cubix[0])),
              "rise_m": float(cubix[:, 2].max() - cubix[0, 2]), "max_tension_n": rec.max_tension_n,
              "max_paid_out_m": rec.max_paid_out_m, "moves": moves}
-    return {"targets": targets, "wires": wires, "anchors": anchors, "drive": drive,
+    reloc = None
+    if runner.reloc is not None:
+        # the stack's drift estimate when it last changed, against the true drift then
+        r = runner.reloc
+        t_last = runner.reloc_t_last_s
+        k = int(np.clip(np.searchsorted(times, t_last), 0, len(times) - 1)) if (t_last is not None and len(times)) else None
+        truth_d = rec.vslam_drift_m[k] if k is not None and rec.vslam_drift_m else None
+        reloc = {"updates": r.n_accepted, "rejected": r.n_rejected, "t_last_update_s": t_last,
+                 "drift_estimate_m": r.delta_world.tolist(),
+                 "drift_truth_m": None if truth_d is None else truth_d.tolist(),
+                 "drift_error_m": None if truth_d is None else float(np.linalg.norm(r.delta_world - truth_d))}
+    return {"targets": targets, "wires": wires, "anchors": anchors, "drive": drive, "relocalise": reloc,
             "success": bool(log["failure"] is None and wires and all(w["tied"] for w in wires) and len(wires) == len(runner.anchors))}

@@ -164,6 +164,10 @@ class SimTruth:
         """Whether anchor ``i``'s hook is caught on its wire's crossing (:attr:`Wire.anchor_caught`)."""
         return bool(self._w.wires[i].anchor_caught)
 
+    def vslam_drift_m(self) -> NDArray[np.float64]:
+        """The slow drift (3,) [m; world] in CubiX's V-SLAM position now (its white noise excluded)."""
+        return self._w._t265_drift.copy()
+
 
 class SimWorld:
     """One simulated scene. See the module docstring for what the stack may touch."""
