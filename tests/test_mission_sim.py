@@ -19,17 +19,23 @@ def cliff() -> SimWorld:
     w.close()
 
 
+def _found_bar(world: SimWorld, runner: MissionRunner):
+    """The one converged target and the scene's target bar; asserts it is within 2 cm / 3° of the truth."""
+    (truth,) = [t for t in world.index.targets if t.is_target]
+    (est,) = [t for t in runner.targets.targets if t.converged]
+    assert distance_to_line(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
+    axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
+    assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
+    return est, truth
+
+
 def test_scan_finds_the_cliff_bar_within_2cm_3deg_and_plans_a_tie(cliff: SimWorld) -> None:
     rig = SimRig(cliff)
     det = OracleDetector.from_scene(cliff.camera, cliff.data, cliff.index)
     runner = MissionRunner(rig, det, StackConfig(), MissionConfig(scan_aims_cubix=[(2.0, 0.0, 1.4)]))
     runner.scan()
     runner.assign_and_plan()
-    (truth,) = [t for t in cliff.index.targets if t.is_target]
-    (est,) = [t for t in runner.targets.targets if t.converged]
-    assert distance_to_line(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
-    axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
-    assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
+    est, truth = _found_bar(cliff, runner)
     assert abs(est.diameter_m / 2 - truth.radius_m) <= 0.01
     a = runner.anchors[0]
     assert a.target_id == est.id and a.path_world is not None
@@ -74,8 +80,4 @@ def test_the_scan_sweep_finds_a_bar_the_detector_misses_at_the_image_centre(clif
         centre_only.scan()
     swept = MissionRunner(SimRig(cliff), det, StackConfig(), MissionConfig())  # the default sweep
     swept.scan()
-    (truth,) = [t for t in cliff.index.targets if t.is_target]
-    (est,) = [t for t in swept.targets.targets if t.converged]
-    assert distance_to_line(est.p_world, truth.p0_world, truth.p1_world) <= 0.02
-    axis = (truth.p1_world - truth.p0_world) / np.linalg.norm(truth.p1_world - truth.p0_world)
-    assert np.degrees(np.arccos(min(1.0, abs(float(est.T_world_target[:3, 1] @ axis))))) <= 3.0
+    _found_bar(cliff, swept)
