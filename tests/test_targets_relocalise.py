@@ -80,3 +80,23 @@ def test_perpendicular_basis_is_orthonormal_and_across_the_axis() -> None:
         assert np.allclose(B @ B.T, np.eye(2)) and np.allclose(B @ u, 0.0)
     with pytest.raises(ValueError, match="axis_world"):
         perpendicular_basis([0.0, 0.0, 0.0])
+
+
+def test_nearly_parallel_bars_leave_the_drift_along_them_alone() -> None:
+    """Four bars within 2° of world y (four_frames), each mapped 1 cm off across its axis in its own
+    direction: their disagreement must not be read as drift along y (it would be ≈ 1 cm / sin 2°)."""
+    rng = np.random.default_rng(5)
+    bars = []
+    for k, yaw_deg in enumerate((88.0, 89.0, 91.0, 92.0)):
+        u = np.array([np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg)), 0.0])
+        bars.append(MapTarget(np.array([2.0 if k < 2 else -2.0, 0.8 * (-1) ** k, 1.8]), u))
+    f = MapRelocaliser(bars)
+    assert np.allclose(f.observable @ [0.0, 1.0, 0.0], 0.0, atol=0.05)  # y is not estimated
+    bias = [0.01 * np.array([(-1) ** k, 0.0, 0.0]) for k in range(4)]  # map errors across the bars
+    delta = np.array([0.02, 0.05, -0.01])  # true drift: 5 cm of it along the bars
+    for _ in range(2000):
+        f.predict(0.1)
+        for b, e in zip(bars, bias):
+            f.update(b.p_world + rng.uniform(-0.3, 0.3) * b.axis_world + delta - e + rng.normal(0.0, 0.003, 3), b.axis_world)
+    assert abs(f.delta_world[1]) < 0.01, f.delta_world  # not amplified
+    assert abs(f.delta_world[2] - delta[2]) < 0.005  # the vertical drift is still found

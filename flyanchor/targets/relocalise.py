@@ -15,6 +15,10 @@ so each observation is the residual projected on the plane perpendicular to the 
 walk: ``predict`` adds ``drift_density²·dt`` per axis. The drift's rotation (yaw) is not estimated (its
 effect, ≈ 1 cm over 2.5 m after 150 s at 0.02 °/√s, stays in the noise).
 
+Only the directions the map's targets constrain well are estimated (``min_observability``): the
+drift along a direction that every target's axis nearly follows is left alone, since there the
+bars' small disagreements (centimetres, from different viewpoints) would be amplified into it.
+
 Pure numeric core: numpy in, numpy out, no I/O. Association: the nearest map target whose axis line
 passes within ``gate_distance_m`` of the observation and whose axis is within ``gate_axis_deg``;
 then a χ² gate on the innovation.
@@ -37,7 +41,8 @@ class RelocaliseConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    enabled: bool = Field(True, description="Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it.")
+    enabled: bool = Field(False, description="Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it. Off by default until measured over more seeds: four_frames seed 0 (before min_observability) drifted 0.29 m along its bars.")
+    min_observability: float = Field(0.5, ge=0.0, le=4.0, description="Directions in which the map's targets constrain the drift less than this (eigenvalues of Σ (I − u uᵀ) over the targets' axes u) are not estimated: four bars all along y say nothing about y, and nearly parallel bars would amplify their small disagreements along it [-].")
     drift_density_m_per_sqrt_s: float = Field(0.002, gt=0.0, le=1.0, description="Random-walk density of the V-SLAM position drift per axis [m/√s] (the simulated T265's: 0.002).")
     meas_sigma_m: float = Field(0.01, gt=0.0, le=1.0, description="1σ noise of a re-observed target's position across its axis [m] (scan observations scatter by ≈ 5-10 mm).")
     gate_distance_m: float = Field(0.15, gt=0.0, le=2.0, description="An observation is associated with a map target whose axis line passes within this of it [m] ...")
@@ -79,6 +84,12 @@ class MapRelocaliser:
         self.targets = [MapTarget(check_vector("p_world", t.p_world, 3).copy(), _unit("axis_world", t.axis_world)) for t in targets]
         self.delta_world = np.zeros(3)
         self.P = np.zeros((3, 3))
+        # the directions the map constrains: the drift is estimated only there
+        info = sum((np.eye(3) - np.outer(t.axis_world, t.axis_world) for t in self.targets), np.zeros((3, 3)))
+        lam, V = np.linalg.eigh(info)
+        Vo = V[:, lam >= self.config.min_observability]
+        #: projection (3, 3) onto the observable directions
+        self.observable = Vo @ Vo.T
         self.n_accepted = 0
         self.n_rejected = 0
 
@@ -115,9 +126,11 @@ class MapRelocaliser:
         if float(innov @ np.linalg.solve(S, innov)) > self.config.gate_chi2:
             self.n_rejected += 1
             return False
-        K = self.P @ B.T @ np.linalg.inv(S)
+        K = self.observable @ self.P @ B.T @ np.linalg.inv(S)  # confined to the observable directions
         self.delta_world = self.delta_world + K @ innov
-        self.P = (np.eye(3) - K @ B) @ self.P
+        A = np.eye(3) - K @ B
+        R = np.diag(np.full(B.shape[0], self.config.meas_sigma_m**2))
+        self.P = A @ self.P @ A.T + K @ R @ K.T  # Joseph form: valid for the confined gain
         self.P = 0.5 * (self.P + self.P.T)
         n = float(np.linalg.norm(self.delta_world))
         if n > self.config.max_drift_m:
