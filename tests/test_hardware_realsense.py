@@ -76,8 +76,10 @@ def test_playback_gives_the_same_targets(recording) -> None:
     with RealSenseD455Source(bag_path=path, pose_provider=lambda t: frames[0].T_world_camera) as src:
         got = [f for f in (src.read() for _ in range(10)) if f is not None]
         assert src.finished and src.read() is None  # end of the recording: no wait
-    assert len(got) == len(frames)
-    for f, g in list(zip(frames, got))[:2]:
+    # pyrealsense2's playback can drop one frame around the start (seen in clean-clone CI under load)
+    assert len(frames) - 1 <= len(got) <= len(frames)
+    for g in got[:2]:
+        f = frames[int(round(float(np.median(g.rgb[..., 1])) / 40.0))]  # _frames marks frame k with green = 40·k
         direct = recognise_targets(f.depth_m, [Detection(box, "bar")], f.intrinsics, f.T_world_camera)[0]
         played = recognise_targets(g.depth_m, [Detection(box, "bar")], g.intrinsics, g.T_world_camera)[0]
         assert isinstance(direct, TargetObservation) and isinstance(played, TargetObservation)

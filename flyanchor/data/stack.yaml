@@ -56,7 +56,7 @@ targets:
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
 # CubiX's V-SLAM drift estimated from the mapped targets seen again after the scan
 relocalise:
-  enabled: false  # Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it. Off by default until measured over more seeds: four_frames seed 0 (before min_observability) drifted 0.29 m along its bars.
+  enabled: true  # Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it (four_frames seed 0, YOLO: anchor RMSE 2.8-3.6 cm, drift estimate within 1.3 cm of the truth after 245 s).
   min_observability: 0.5  # Directions in which the map's targets constrain the drift less than this (eigenvalues of Σ (I − u uᵀ) over the targets' axes u) are not estimated: four bars all along y say nothing about y, and nearly parallel bars would amplify their small disagreements along it [-].
   drift_density_m_per_sqrt_s: 0.002  # Random-walk density of the V-SLAM position drift per axis [m/√s] (the simulated T265's: 0.002).
   meas_sigma_m: 0.01  # 1σ noise of a re-observed target's position across its axis [m] (scan observations scatter by ≈ 5-10 mm).
