@@ -19,7 +19,6 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial.transform import Rotation
 
 from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
@@ -206,8 +205,7 @@ class MissionRunner:
             return
         for ob in recognise_targets(frame.depth_m, target_dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
             if isinstance(ob, RecognisedTarget):
-                R = Rotation.from_quat(ob.q_world_xyzw).as_matrix()
-                if self.reloc.update(ob.p_world, R[:, 1]):
+                if self.reloc.update(ob.p_world, ob.T_world_target[:3, 1]):
                     self.reloc_t_last_s = self.rig.time_s
 
     def _keep_locked_taut(self) -> None:

@@ -33,7 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from flyanchor.validate import check_positive, check_vector
+from flyanchor.frames import distance_to_line
+from flyanchor.validate import check_positive, check_transform, check_vector
 
 
 class RelocaliseConfig(BaseModel):
@@ -107,8 +108,7 @@ class MapRelocaliser:
         for k, t in enumerate(self.targets):
             if abs(float(u_obs @ t.axis_world)) < cos_gate:
                 continue
-            r = p - t.p_world
-            d = float(np.linalg.norm(r - (r @ t.axis_world) * t.axis_world))
+            d = distance_to_line(p, t.p_world, t.p_world + t.axis_world)
             if d <= self.config.gate_distance_m and d < best_d:
                 best, best_d = k, d
         return best
@@ -122,14 +122,14 @@ class MapRelocaliser:
         B = perpendicular_basis(t.axis_world)
         z = B @ (check_vector("p_world_obs", p_world_obs, 3) - t.p_world)
         innov = z - B @ self.delta_world
-        S = B @ self.P @ B.T + np.eye(2) * self.config.meas_sigma_m**2
+        R = np.eye(B.shape[0]) * self.config.meas_sigma_m**2
+        S = B @ self.P @ B.T + R
         if float(innov @ np.linalg.solve(S, innov)) > self.config.gate_chi2:
             self.n_rejected += 1
             return False
         K = self.observable @ self.P @ B.T @ np.linalg.inv(S)  # confined to the observable directions
         self.delta_world = self.delta_world + K @ innov
         A = np.eye(3) - K @ B
-        R = np.diag(np.full(B.shape[0], self.config.meas_sigma_m**2))
         self.P = A @ self.P @ A.T + K @ R @ K.T  # Joseph form: valid for the confined gain
         self.P = 0.5 * (self.P + self.P.T)
         n = float(np.linalg.norm(self.delta_world))
@@ -141,9 +141,7 @@ class MapRelocaliser:
     def correct_transform(self, T_world_x: ArrayLike) -> NDArray[np.float64]:
         """A pose (4, 4) measured through the drifting V-SLAM pose, moved into the map's frame (its
         translation less the drift estimate)."""
-        T = np.array(T_world_x, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f"T_world_x must be (4, 4), got {T.shape}")
+        T = check_transform("T_world_x", T_world_x).copy()
         T[:3, 3] -= self.delta_world
         return T
 
