@@ -13,7 +13,7 @@ reobserve_fixes: 8  # camera fixes accepted while hovering at rest before tying
 exit_height_above_ground_m: 0.37  # height of the wire exits above the ground CubiX stands on [m] (its top exits); the slack wire is budgeted as lying on that ground
 wire_margin_m: 0.5  # wire paid out beyond the planner's need before take-off [m]
 lock_tension_n: 20.0  # winch tension that locks the anchor [N]: the drone hanging on its tail (motors off) is drawn in by the slow winding until its hook catches at the crossing; then the tension rises to this and the wire is held
-tying_stall_s: 3.0  # the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]
+tying_stall_s: 3.0  # the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar; or it overshot); it then holds at its closest approach to that waypoint [s]
 tying_stall_progress_m: 0.02  # progress toward the last waypoint that counts as moving [m]
 wind_speed_mps: 0.1  # winding speed while tensioning [m/s]
 take_up_tension_n: 1.0  # winch tension at which the slack between the exit and the target is taken up: the winch holds and the drone winds its tail (stack tail_wind) [N]

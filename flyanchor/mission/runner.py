@@ -26,7 +26,7 @@ from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
 from flyanchor.frames import invert_transform
 from flyanchor.mission.rig import Rig, head_angles_to
-from flyanchor.planner.sequencer import WaypointSequencer
+from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
 from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
 from flyanchor.recognition.detection import Detector
@@ -62,7 +62,7 @@ class MissionConfig(BaseModel):
     exit_height_above_ground_m: float = Field(0.37, ge=0.0, le=5.0, description="height of the wire exits above the ground CubiX stands on [m] (its top exits); the slack wire is budgeted as lying on that ground")
     wire_margin_m: float = Field(0.5, ge=0.0, description="wire paid out beyond the planner's need before take-off [m]")
     lock_tension_n: float = Field(20.0, gt=0.0, description="winch tension that locks the anchor [N]: the drone hanging on its tail (motors off) is drawn in by the slow winding until its hook catches at the crossing; then the tension rises to this and the wire is held")
-    tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar) [s]")
+    tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar; or it overshot); it then holds at its closest approach to that waypoint [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
     wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
     take_up_tension_n: float = Field(1.0, gt=0.0, description="winch tension at which the slack between the exit and the target is taken up: the winch holds and the drone winds its tail (stack tail_wind) [N]")
@@ -382,7 +382,7 @@ class MissionRunner:
         self._aim(np.mean([est[a.target_id].p_world for a in side], axis=0))
         for a in side:
             a.state, a.t_tying_start = "tying", self.rig.time_s
-        best: dict[int, tuple[float, float]] = {}  # anchor → (closest distance to its last waypoint [m], when [s])
+        approach: dict[int, ApproachMonitor] = {}  # anchor → its approach to its last waypoint
 
         def flown(a: Anchor) -> bool:
             seq = a.sequencer
@@ -394,12 +394,10 @@ class MissionRunner:
                 return False
             # on the way to the last waypoint (over the top again) the loop closes on the bar and the
             # wire holds the drone short of it: no progress for tying_stall_s means the hitch has closed
-            dist = float(np.linalg.norm(seq.path_world[-1] - a.ekf.p_world))
-            d0, t0 = best.get(a.index, (math.inf, self.rig.time_s))
-            if dist < d0 - self.config.tying_stall_progress_m:
-                best[a.index] = (dist, self.rig.time_s)
-                return False
-            return self.rig.time_s - t0 >= self.config.tying_stall_s
+            if a.index not in approach:
+                approach[a.index] = ApproachMonitor(seq.path_world[-1], self.config.tying_stall_s,
+                                                    self.config.tying_stall_progress_m)
+            return approach[a.index].update(a.ekf.p_world, self.rig.time_s)
 
         def finished(a: Anchor) -> bool:
             # the path is flown; the drone holds where it ended (its own drift would otherwise carry it
@@ -411,7 +409,15 @@ class MissionRunner:
                 return True
             if not flown(a):
                 return False
-            a.state, a.p_hold_world, a.t_tying_done = "flown", a.ekf.p_world.copy(), self.rig.time_s
+            # a stalled approach holds at its closest point to the last waypoint: where the wire stopped
+            # the drone, or near the waypoint when it flew through too fast to count as reached and
+            # overshot (tree seed 10: the stall fired 0.2 m past the waypoint, the drone held there, and
+            # after the drop it hung 0.22 m along the bar from the crossing and was drawn in past it)
+            mon = approach.get(a.index)
+            stalled = a.sequencer is not None and not a.sequencer.done and mon is not None
+            p_hold = mon.p_world_closest if stalled and mon is not None else None
+            a.state, a.t_tying_done = "flown", self.rig.time_s
+            a.p_hold_world = p_hold if p_hold is not None else a.ekf.p_world.copy()
             return True
 
         self._until("tying", lambda: all(finished(a) for a in side), side, timeout_s=self.config.tying_timeout_s)

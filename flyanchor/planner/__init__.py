@@ -1,6 +1,6 @@
 """Trajectory planning for flying anchors: the tying path around a bar, its waypoint sequencer and the tail winding after it."""
 
-from flyanchor.planner.sequencer import WaypointSequencer
+from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWindConfig, TailWinder, tail_wind_velocity
 from flyanchor.planner.tying import (
     N_WAYPOINTS,
@@ -27,6 +27,7 @@ __all__ = [
     "TailWindConfig",
     "TailWinder",
     "TyingPlanConfig",
+    "ApproachMonitor",
     "WaypointSequencer",
     "WireBudget",
     "WireBudgetError",

@@ -102,4 +102,46 @@ class WaypointSequencer:
         self._done = False
 
 
-__all__ = ["WaypointSequencer"]
+class ApproachMonitor:
+    """Watches a drone's approach to one waypoint ``p_world_goal`` (3,) [m; world] for a stall.
+
+    The approach has stalled when the fused position has not come ``progress_m`` [m] closer than its
+    best so far for ``stall_s`` [s] — the wire holds the drone short of the waypoint, or the drone
+    flew past it too fast to count as reached and is moving away. :attr:`p_world_closest` is where it
+    was at its best (within ``progress_m`` of the closest approach): the point to hold in either case,
+    not the point the drone happens to be at when the stall is noticed. Pure: no clock of its own.
+    """
+
+    def __init__(self, p_world_goal: ArrayLike, stall_s: float, progress_m: float) -> None:
+        self._goal = check_vector("p_world_goal", p_world_goal, 3).copy()
+        self._stall_s = check_positive("stall_s", stall_s)
+        self._progress_m = check_positive("progress_m", progress_m)
+        self._best_m = math.inf
+        self._t_best_s: float | None = None
+        self._p_best: NDArray[np.float64] | None = None
+
+    @property
+    def closest_m(self) -> float:
+        """Best distance [m] to the goal so far (inf before the first update)."""
+        return self._best_m
+
+    @property
+    def p_world_closest(self) -> NDArray[np.float64] | None:
+        """Position (3,) [m; world] at the best approach so far (a copy), None before the first update."""
+        return None if self._p_best is None else self._p_best.copy()
+
+    def update(self, p_world: ArrayLike, t_s: float) -> bool:
+        """Record the fused position ``p_world`` (3,) [m; world] at time ``t_s`` [s]; True once stalled."""
+        p = check_vector("p_world", p_world, 3)
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"t_s must be finite, got {t_s!r}")
+        dist = float(np.linalg.norm(p - self._goal))
+        if dist < self._best_m - self._progress_m:
+            self._best_m, self._t_best_s, self._p_best = dist, t, p.copy()
+            return False
+        assert self._t_best_s is not None
+        return t - self._t_best_s >= self._stall_s
+
+
+__all__ = ["ApproachMonitor", "WaypointSequencer"]
