@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -17,8 +19,10 @@ from flyanchor.planner import (
     crosses_first_wire_segment,
     distance_to_axis,
     mirror_path_target,
+    path_clearance_m,
     path_length_m,
     path_world_to_target,
+    plan_clear_tying_path_world,
     plan_tying_path_target,
     plan_tying_path_world,
     sample_polyline,
@@ -220,3 +224,66 @@ def test_extra_turns_repeat_the_first_turn_before_the_second_pass(k: int) -> Non
     assert winding(dense) - winding(sample_polyline(base, 100)) == pytest.approx(k, abs=1e-6)
 
 
+
+
+# --- keeping the tying path clear of other known targets ---------------------------------------------
+
+
+def test_path_clearance_is_the_distance_to_the_nearest_capsule_surface() -> None:
+    path = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    # a capsule along y crossing above the path's middle: 0.3 m above the axis, radius 0.05
+    gap = path_clearance_m(path, [[0.5, -1.0, 0.3]], [[0.5, 1.0, 0.3]], [0.05])
+    assert gap == pytest.approx(0.25, abs=1e-9)
+    # a short capsule whose end cap is nearest: from (2, 0, 0) on, 1 m beyond the path's end
+    assert path_clearance_m(path, [[2.0, 0.0, 0.0]], [[3.0, 0.0, 0.0]], [0.1]) == pytest.approx(0.9, abs=1e-9)
+    assert path_clearance_m(path, np.zeros((0, 3)), np.zeros((0, 3)), []) == math.inf
+    with pytest.raises(ValueError, match="one row each"):
+        path_clearance_m(path, [[0.0, 0.0, 1.0]], [[0.0, 1.0, 1.0], [0.0, 2.0, 1.0]], [0.1])
+    with pytest.raises(ValueError, match="radii"):
+        path_clearance_m(path, [[0.0, 0.0, 1.0]], [[0.0, 1.0, 1.0]], [-0.1])
+
+
+def _brute_gap(path: np.ndarray, p0: np.ndarray, p1: np.ndarray, r: float) -> float:
+    pts = sample_polyline(path, 400)
+    s = np.linspace(0.0, 1.0, 2001)
+    axis = p0 + s[:, None] * (p1 - p0)
+    return float(np.min(np.linalg.norm(pts[:, None, :] - axis[None, :, :], axis=2))) - r
+
+
+def test_clear_path_shifts_along_the_bar_away_from_a_neighbour_below_the_turns() -> None:
+    # bar of 5 cm along the target y axis; a neighbouring branch (radius 3 cm) runs along x 0.35 m
+    # below the bar at the turns' y (-0.15 m): the unshifted turns pass 7.5 cm from its surface, the
+    # drone needs its 0.12 m half-size + 0.10 m. Shifts of +0.1 / +0.2 m are not enough, +0.3 m is.
+    T = np.eye(4)
+    cfg = TyingPlanConfig(second_pass="parallel")
+    p0, p1, r = np.array([-1.0, -0.15, -0.35]), np.array([1.0, -0.15, -0.35]), 0.03
+    plain = plan_tying_path_world(T, 0.05, cfg)
+    assert _brute_gap(plain, p0, p1, r) < 0.1
+    clear = plan_clear_tying_path_world(T, 0.05, cfg, capsules_p0_world=[p0], capsules_p1_world=[p1], capsules_radius_m=[r])
+    assert clear.clear and clear.shift_m == pytest.approx(0.3)
+    np.testing.assert_allclose(clear.path_world, plain + [0.0, 0.3, 0.0], atol=1e-12)
+    need = cfg.drone_radius_m + cfg.obstacle_gap_m
+    assert clear.clearance_m >= need
+    assert _brute_gap(clear.path_world, p0, p1, r) == pytest.approx(clear.clearance_m, abs=2e-3)
+    # without neighbours nothing moves
+    free = plan_clear_tying_path_world(T, 0.05, cfg)
+    assert free.shift_m == 0.0 and free.clear and free.clearance_m == math.inf
+    np.testing.assert_array_equal(free.path_world, plain)
+
+
+def test_clear_path_keeps_the_turns_on_the_seen_bar_and_reports_when_it_cannot_clear() -> None:
+    # only 0.3 m of the bar was seen: the turns (y = -0.15 m) may move to |y| <= 0.10 m, so +0.3 m is
+    # out; the best reachable shift (+0.2 m) is flown and reported as not clear
+    T = np.eye(4)
+    cfg = TyingPlanConfig(second_pass="parallel")
+    p0, p1, r = np.array([-1.0, -0.15, -0.35]), np.array([1.0, -0.15, -0.35]), 0.03
+    clear = plan_clear_tying_path_world(T, 0.05, cfg, capsules_p0_world=[p0], capsules_p1_world=[p1],
+                                        capsules_radius_m=[r], visible_length_m=0.3)
+    assert not clear.clear
+    assert clear.shift_m == pytest.approx(0.2)
+    assert clear.clearance_m < cfg.drone_radius_m + cfg.obstacle_gap_m
+    # the order of the shifts is the config's: a neighbour on the other side makes -0.1 m the first clear one
+    q0, q1 = np.array([-1.0, 0.2, 0.0]), np.array([1.0, 0.2, 0.0])
+    other = plan_clear_tying_path_world(T, 0.05, cfg, capsules_p0_world=[q0], capsules_p1_world=[q1],
+                                        capsules_radius_m=[0.02])
+    assert other.clear and other.shift_m == pytest.approx(-0.1)

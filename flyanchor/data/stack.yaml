@@ -72,6 +72,8 @@ planner:
   approach_height_m: 0.15  # Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
   extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.
+  obstacle_gap_m: 0.1  # Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.
+  along_bar_shifts_m: [0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3]  # Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target is flown, else the one with the largest gap (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.
   second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
 sequencer:

@@ -28,7 +28,7 @@ from flyanchor.frames import invert_transform
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
-from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_tying_path_world
+from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_clear_tying_path_world
 from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
@@ -120,6 +120,8 @@ class Anchor:
     t_tying_start: float | None = None
     t_tying_done: float | None = None
     p_hold_world: NDArray[np.float64] | None = None  # position held while the wire is tensioned [m; world]
+    path_shift_m: float = 0.0  # the tying path's shift along its target, away from other known targets [m]
+    path_clearance_m: float = math.inf  # its drone-centre distance to the nearest other known target's surface [m]
     p_world_tie: NDArray[np.float64] | None = None  # where the standing part meets its target (first pass) [m; world]
     t_hang: float = 0.0  # when its motors went off [s]
     paid_out_at_hang_m: float = 0.0  # its winch's paid-out length then [m]
@@ -336,8 +338,19 @@ class MissionRunner:
             a, t = self.anchors[int(i)], usable[int(j)]
             p_exit = self._p_world_exit(a.index)
             mirror = choose_mirror(path_world_to_target(t.T_world_target, p_exit[None, :])[0])
-            path = plan_tying_path_world(t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}),
-                                         p_world_exit=p_exit)
+            # keep the path clear of the other known targets (neighbouring branches / bars)
+            others = [KnownCapsule.from_frame(o.T_world_target, o.diameter_m, o.visible_length_m)
+                      for o in self.targets.targets if o.id != t.id and o.diameter_m and o.visible_length_m]
+            clear = plan_clear_tying_path_world(
+                t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}), p_world_exit=p_exit,
+                capsules_p0_world=[c.p0_world for c in others], capsules_p1_world=[c.p1_world for c in others],
+                capsules_radius_m=[c.radius_m for c in others], visible_length_m=t.visible_length_m)
+            path = clear.path_world
+            a.path_shift_m, a.path_clearance_m = clear.shift_m, clear.clearance_m
+            if others:
+                self.progress(f"{self.rig.time_s:6.1f} s  plan anchor {a.index}: target {t.id}, path shifted "
+                              f"{clear.shift_m:+.2f} m along it, {clear.clearance_m:.2f} m from the nearest other target"
+                              + ("" if clear.clear else " (less than the planner's obstacle gap)"))
             ground_z = p_exit[2] - self.config.exit_height_above_ground_m
             budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world,
                                        bar_diameter_m=t.diameter_m, ground_z_m=ground_z)

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from flyanchor.frames import distance_to_line
 from flyanchor.mission.runner import MissionRunner
+from flyanchor.planner.tying import path_clearance_m
 from flyanchor.sim.tie_judge import wire_geometry
 from flyanchor.sim.wire import Capsule
 from flyanchor.sim.world import SimWorld
@@ -46,6 +47,22 @@ class TruthRecorder:
         for i in range(len(w.wires)):
             self.max_tension_n = max(self.max_tension_n, w.truth.wire_tension_n(i))
             self.max_paid_out_m = max(self.max_paid_out_m, w.winches[i].paid_out_m)
+
+
+def _neighbour_gap_m(truth_p: NDArray[np.float64], times: NDArray[np.float64], a: Any, truths: list[Any],
+                     match: dict[int, Any]) -> float | None:
+    """Smallest distance [m] from the drone's true centre (N, 3) [m; world] at ``times`` (N,) [s] while
+    it tied to the surface of a true capsule other than its target's; None without one or no tying."""
+    if a.t_tying_start is None or a.target_id is None or not len(truth_p):
+        return None
+    own = match.get(a.target_id)
+    t_end = a.t_tying_done if a.t_tying_done is not None else math.inf
+    sel = (times >= a.t_tying_start) & (times <= t_end)
+    others = [g for g in truths if g is not own]
+    if not sel.any() or not others:
+        return None
+    return path_clearance_m(truth_p[sel], [g.p0_world for g in others], [g.p1_world for g in others],
+                            [g.radius_m for g in others], samples_per_segment=1)
 
 
 def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: TruthRecorder) -> dict[str, Any]:
@@ -88,7 +105,13 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                         "camera_fixes": int(a.ekf.n_camera_accepted), "drone_mode": world.drones[a.index].mode,
                         # the tail winding after the tying path: turns flown, and whether it came in close
                         "tail_wind_turns": None if a.winder is None else float(a.winder.turns),
-                        "tail_wind_reached": None if a.winder is None else bool(a.winder.reached)})
+                        "tail_wind_reached": None if a.winder is None else bool(a.winder.reached),
+                        # the planner's shift of the path along its target, away from other known targets
+                        "path_shift_m": float(a.path_shift_m),
+                        "planned_clearance_m": float(a.path_clearance_m) if math.isfinite(a.path_clearance_m) else None,
+                        # truth: the drone's closest approach (its centre) to any capsule other than its own
+                        # target while tying [m to the surface]; below the drone's half-size it touched it
+                        "neighbour_gap_m": _neighbour_gap_m(truth_p, times, a, truths, match)})
         if a.target_id is None:
             continue
         g = match[a.target_id]

@@ -4,6 +4,7 @@ from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWindConfig, TailWinder, tail_wind_velocity
 from flyanchor.planner.tying import (
     N_WAYPOINTS,
+    ClearPath,
     TyingPlanConfig,
     WireBudget,
     WireBudgetError,
@@ -12,8 +13,10 @@ from flyanchor.planner.tying import (
     crosses_first_wire_segment,
     distance_to_axis,
     mirror_path_target,
+    path_clearance_m,
     path_length_m,
     path_world_to_target,
+    plan_clear_tying_path_world,
     plan_tying_path_target,
     plan_tying_path_world,
     sample_polyline,
@@ -24,10 +27,11 @@ from flyanchor.planner.tying import (
 
 __all__ = [
     "N_WAYPOINTS",
+    "ApproachMonitor",
+    "ClearPath",
     "TailWindConfig",
     "TailWinder",
     "TyingPlanConfig",
-    "ApproachMonitor",
     "WaypointSequencer",
     "WireBudget",
     "WireBudgetError",
@@ -36,8 +40,10 @@ __all__ = [
     "crosses_first_wire_segment",
     "distance_to_axis",
     "mirror_path_target",
+    "path_clearance_m",
     "path_length_m",
     "path_world_to_target",
+    "plan_clear_tying_path_world",
     "plan_tying_path_target",
     "plan_tying_path_world",
     "sample_polyline",

@@ -84,6 +84,8 @@ class TyingPlanConfig(BaseModel):
     approach_height_m: float = Field(0.15, ge=0.0, le=3.0, description="Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].")
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
     extra_turns: int = Field(1, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.")
+    obstacle_gap_m: float = Field(0.10, ge=0.0, le=2.0, description="Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.")
+    along_bar_shifts_m: tuple[float, ...] = Field((0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3), min_length=1, description="Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target is flown, else the one with the largest gap (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
@@ -136,6 +138,80 @@ def plan_tying_path_target(diameter_m: float, config: TyingPlanConfig | None = N
     )
     path = np.vstack([first] + [turn] * cfg.extra_turns + [last])
     return mirror_path_target(path) if cfg.mirror else path
+
+
+def path_clearance_m(path_world: ArrayLike, capsules_p0_world: ArrayLike, capsules_p1_world: ArrayLike,
+                     capsules_radius_m: ArrayLike, samples_per_segment: int = 20) -> float:
+    """Smallest distance [m] from the polyline ``path_world`` (N, 3) [m; world] to the surface of the
+    capsules with axes ``capsules_p0_world`` → ``capsules_p1_world`` (K, 3) [m; world] and radii
+    ``capsules_radius_m`` (K,) [m]; inf without capsules (negative: the path passes inside one)."""
+    pts = sample_polyline(path_world, samples_per_segment)
+    p0 = np.asarray(capsules_p0_world, dtype=float).reshape(-1, 3)
+    p1 = np.asarray(capsules_p1_world, dtype=float).reshape(-1, 3)
+    r = np.asarray(capsules_radius_m, dtype=float).reshape(-1)
+    if not (len(p0) == len(p1) == len(r)):
+        raise ValueError(f"capsule arrays must have one row each, got {len(p0)}, {len(p1)} and {len(r)}")
+    if not (np.isfinite(p0).all() and np.isfinite(p1).all() and np.isfinite(r).all()) or (r < 0).any():
+        raise ValueError(f"capsules must be finite with radii >= 0, got radii {r.tolist()}")
+    if len(r) == 0:
+        return math.inf
+    ab = p1 - p0  # (K, 3)
+    ab2 = np.maximum(np.einsum("kj,kj->k", ab, ab), 1e-18)
+    rel = pts[:, None, :] - p0[None, :, :]  # (M, K, 3)
+    t = np.clip(np.einsum("mkj,kj->mk", rel, ab) / ab2, 0.0, 1.0)
+    d = np.linalg.norm(rel - t[:, :, None] * ab[None, :, :], axis=2) - r[None, :]
+    return float(d.min())
+
+
+@dataclass(frozen=True)
+class ClearPath:
+    """Outcome of :func:`plan_clear_tying_path_world`.
+
+    path_world: (N, 3) [m; world] the path to fly; shift_m: its shift along the bar (target y) [m];
+    clearance_m: smallest distance from the drone's centre to another known target's surface along it
+    [m] (inf without any); clear: whether that is at least drone_radius_m + obstacle_gap_m.
+    """
+
+    path_world: NDArray[np.float64]
+    shift_m: float
+    clearance_m: float
+    clear: bool
+
+
+def plan_clear_tying_path_world(
+    T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None,
+    p_world_exit: ArrayLike | None = None, *, capsules_p0_world: ArrayLike = (), capsules_p1_world: ArrayLike = (),
+    capsules_radius_m: ArrayLike = (), visible_length_m: float | None = None,
+) -> ClearPath:
+    """:func:`plan_tying_path_world` kept clear of the other known targets (capsules (K, 3) / (K,) [m; world]).
+
+    The shifts ``config.along_bar_shifts_m`` of the whole path along the bar are tried in order; the
+    first one whose path keeps ``drone_radius_m + obstacle_gap_m`` from every capsule is chosen, else
+    the one with the largest clearance. With ``visible_length_m`` [m], non-zero shifts that move the
+    first pass (the turns) beyond the seen part of the bar less 5 cm are skipped; when every shift is
+    skipped the unshifted path is flown.
+    """
+    cfg = config if config is not None else TyingPlanConfig()
+    T = check_transform("T_world_target", T_world_target)
+    base = plan_tying_path_world(T, diameter_m, cfg, p_world_exit)
+    need = cfg.drone_radius_m + cfg.obstacle_gap_m
+    y_first = float(path_world_to_target(T, base[1:2])[0, 1])
+    half = None if visible_length_m is None else 0.5 * check_positive("visible_length_m", visible_length_m) - 0.05
+    best: ClearPath | None = None
+    for dy in cfg.along_bar_shifts_m:
+        if dy != 0.0 and half is not None and abs(y_first + dy) > half:
+            continue  # the turns would leave the seen part of the bar
+        path = base + float(dy) * T[:3, 1]
+        gap = path_clearance_m(path, capsules_p0_world, capsules_p1_world, capsules_radius_m)
+        if gap >= need:
+            return ClearPath(path, float(dy), gap, True)
+        if best is None or gap > best.clearance_m:
+            best = ClearPath(path, float(dy), gap, False)
+    if best is None:  # every shift skipped: fly the unshifted path
+        gap = path_clearance_m(base, capsules_p0_world, capsules_p1_world, capsules_radius_m)
+        best = ClearPath(base, 0.0, gap, gap >= need)
+    assert best is not None
+    return best
 
 
 def mirror_path_target(path_target: ArrayLike) -> NDArray[np.float64]:
@@ -378,6 +454,7 @@ def path_length_m(path: ArrayLike) -> float:
 
 __all__ = [
     "N_WAYPOINTS",
+    "ClearPath",
     "TyingPlanConfig",
     "WireBudget",
     "WireBudgetError",
@@ -386,7 +463,9 @@ __all__ = [
     "crosses_first_wire_segment",
     "distance_to_axis",
     "mirror_path_target",
+    "path_clearance_m",
     "path_length_m",
+    "plan_clear_tying_path_world",
     "path_world_to_target",
     "plan_tying_path_target",
     "plan_tying_path_world",
