@@ -238,10 +238,11 @@ class MissionRunner:
         """The targets manager's current estimate of target ``target_id``."""
         return next(t for t in self.targets.targets if t.id == target_id)
 
-    def _known_capsules(self) -> list[KnownCapsule]:
-        """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes)."""
+    def _known_capsules(self, exclude_id: int | None = None) -> list[KnownCapsule]:
+        """The targets the manager knows, as capsules [m; world] (for masking them out of anchor boxes, and
+        as obstacles to the other targets' tying paths), less target ``exclude_id``."""
         return [KnownCapsule.from_frame(t.T_world_target, t.diameter_m, t.visible_length_m) for t in self.targets.targets
-                if t.diameter_m and t.visible_length_m]
+                if t.diameter_m and t.visible_length_m and t.id != exclude_id]
 
     def _control(self, a: Anchor, active: bool) -> None:
         link = self.rig.drones[a.index]
@@ -339,8 +340,7 @@ class MissionRunner:
             p_exit = self._p_world_exit(a.index)
             mirror = choose_mirror(path_world_to_target(t.T_world_target, p_exit[None, :])[0])
             # keep the path clear of the other known targets (neighbouring branches / bars)
-            others = [KnownCapsule.from_frame(o.T_world_target, o.diameter_m, o.visible_length_m)
-                      for o in self.targets.targets if o.id != t.id and o.diameter_m and o.visible_length_m]
+            others = self._known_capsules(exclude_id=t.id)
             clear = plan_clear_tying_path_world(
                 t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}), p_world_exit=p_exit,
                 capsules_p0_world=[c.p0_world for c in others], capsules_p1_world=[c.p1_world for c in others],
@@ -427,8 +427,8 @@ class MissionRunner:
             # overshot (tree seed 10: the stall fired 0.2 m past the waypoint, the drone held there, and
             # after the drop it hung 0.22 m along the bar from the crossing and was drawn in past it)
             mon = approach.get(a.index)
-            stalled = a.sequencer is not None and not a.sequencer.done and mon is not None
-            p_hold = mon.p_world_closest if stalled and mon is not None else None
+            reached = a.sequencer is not None and a.sequencer.done
+            p_hold = mon.p_world_closest if mon is not None and not reached else None
             a.state, a.t_tying_done = "flown", self.rig.time_s
             a.p_hold_world = p_hold if p_hold is not None else a.ekf.p_world.copy()
             return True

@@ -210,7 +210,6 @@ def plan_clear_tying_path_world(
     if best is None:  # every shift skipped: fly the unshifted path
         gap = path_clearance_m(base, capsules_p0_world, capsules_p1_world, capsules_radius_m)
         best = ClearPath(base, 0.0, gap, gap >= need)
-    assert best is not None
     return best
 
 
