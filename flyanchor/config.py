@@ -22,6 +22,7 @@ from flyanchor.planner.tying import TyingPlanConfig
 from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.pipeline import RecognitionConfig
 from flyanchor.targets.manager import TargetsConfig
+from flyanchor.targets.obstacle_map import ObstacleMapConfig
 from flyanchor.targets.relocalise import RelocaliseConfig
 from flyanchor.wire_drive.drive import DriveConfig
 from flyanchor.wire_drive.statics import WireDriveConfig
@@ -61,6 +62,7 @@ class StackConfig(BaseModel):
     recognition: RecognitionConfig = Field(default_factory=RecognitionConfig, description="environment and anchor recognition")
     targets: TargetsConfig = Field(default_factory=TargetsConfig, description="targets manager (Kalman filter per target)")
     relocalise: RelocaliseConfig = Field(default_factory=RelocaliseConfig, description="CubiX's V-SLAM drift estimated from the mapped targets seen again after the scan")
+    obstacles: ObstacleMapConfig = Field(default_factory=ObstacleMapConfig, description="the scan's depth obstacle map (surfaces the detector may have missed), kept clear by the tying paths")
     planner: TyingPlanConfig = Field(default_factory=TyingPlanConfig, description="tying trajectory planner")
     sequencer: SequencerConfig = Field(default_factory=SequencerConfig, description="waypoint sequencer")
     tail_wind: TailWindConfig = Field(default_factory=TailWindConfig, description="winding the wire's tail onto the target after the tying path")

@@ -64,6 +64,14 @@ relocalise:
   gate_axis_deg: 20.0  # ... and whose axis is within this of the observation's [deg].
   gate_chi2: 13.8  # Innovations with a squared Mahalanobis distance above this (2 degrees of freedom; 13.8 ≈ p 0.001) are rejected [-].
   max_drift_m: 0.3  # Largest drift the estimate may reach [m] (beyond it the estimate is clipped: a wrong association, not drift).
+# the scan's depth obstacle map (surfaces the detector may have missed), kept clear by the tying paths
+obstacles:
+  enabled: true  # Map every surface the scan's depth frames see and keep the tying paths clear of it as of the other targets (the shipped YOLO misses the tree scene's lower limb, seen end-on, in 19 of 20 seeds; the planned path ran through it).
+  voxel_m: 0.04  # Edge of the map's voxels [m].
+  pixel_stride: 4  # Every this-many-th row and column of a depth frame is mapped [px].
+  min_frames: 3  # A voxel is an obstacle once seen in this many frames [frames].
+  min_range_m: 0.4  # Depth nearer than this is not mapped [m] (the D455's minimum range).
+  max_range_m: 5.0  # Depth farther than this is not mapped [m] (noise grows as z²).
 # tying trajectory planner
 planner:
   clearance_m: 0.1  # Free gap kept between the bar surface and the drone's hull [m].
@@ -73,7 +81,9 @@ planner:
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
   extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.
   obstacle_gap_m: 0.1  # Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.
-  along_bar_shifts_m: [0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3]  # Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target is flown, else the one with the largest gap (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.
+  along_bar_shifts_m: [0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3]  # Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap (see shift_min_gain_m) (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.
+  shift_min_gain_m: 0.02  # A shift later in along_bar_shifts_m replaces the best one so far only if its clearance is larger by more than this [m] (the cliff's wall edge, along the whole bar, is 0.217 m from the unshifted path and 0.220 m from one shifted 0.1 m: the path stays unshifted).
+  own_target_margin_m: 0.06  # Obstacle-map points within the target's radius plus this of its axis line are the target itself, not obstacles [m] (depth noise ≈ 1.5 cm at 3 m, axis error ≈ 5 mm).
   second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
 sequencer:

@@ -33,6 +33,7 @@ from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
+from flyanchor.targets.obstacle_map import ObstacleMap
 from flyanchor.targets.manager import TargetObservation, TargetsManager
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
@@ -139,6 +140,8 @@ class MissionRunner:
         self.progress = progress or (lambda _m: None)
         self.dt = 1.0 / self.config.control_rate_hz
         self.targets = TargetsManager(stack.targets)
+        #: every surface the scan's depth frames saw [m; world]: obstacles the detector may have missed
+        self.obstacles = ObstacleMap(stack.obstacles)
         T_wc = rig.T_world_cubix()
         self.anchors = [Anchor(i, AnchorEkf(T_wc @ rig.T_cubix_init(i), stack.anchor_ekf), AnchorPid(stack.pid))
                         for i in range(len(rig.drones))]
@@ -310,6 +313,8 @@ class MissionRunner:
             if frame is None:
                 continue
             used += 1
+            if self.stack.obstacles.enabled:
+                self.obstacles.add_frame(frame.depth_m, frame.intrinsics, frame.T_world_camera)
             dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
             for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
                 if isinstance(ob, RecognisedTarget):
@@ -333,6 +338,7 @@ class MissionRunner:
         T_wc = self._T_world_cubix()
         pads = np.array([(T_wc @ self.rig.T_cubix_init(a.index))[:3, 3] for a in self.anchors])
         cost = np.array([[np.linalg.norm(pads[i] - t.p_world) for t in usable] for i in range(len(pads))])
+        obstacle_points = self.obstacles.points_world() if self.stack.obstacles.enabled else None
         rows, cols = linear_sum_assignment(cost)
         max_wire = self.stack.wire_drive.max_length_m
         for i, j in zip(rows, cols):
@@ -344,12 +350,14 @@ class MissionRunner:
             clear = plan_clear_tying_path_world(
                 t.T_world_target, t.diameter_m, self.stack.planner.model_copy(update={"mirror": mirror}), p_world_exit=p_exit,
                 capsules_p0_world=[c.p0_world for c in others], capsules_p1_world=[c.p1_world for c in others],
-                capsules_radius_m=[c.radius_m for c in others], visible_length_m=t.visible_length_m)
+                capsules_radius_m=[c.radius_m for c in others], visible_length_m=t.visible_length_m,
+                obstacle_points_world=obstacle_points)
             path = clear.path_world
             a.path_shift_m, a.path_clearance_m = clear.shift_m, clear.clearance_m
-            if others:
+            if others or obstacle_points is not None:
                 self.progress(f"{self.rig.time_s:6.1f} s  plan anchor {a.index}: target {t.id}, path shifted "
-                              f"{clear.shift_m:+.2f} m along it, {clear.clearance_m:.2f} m from the nearest other target"
+                              f"{clear.shift_m:+.2f} m along it, {clear.clearance_m:.2f} m from the nearest other target "
+                              f"or mapped surface"
                               + ("" if clear.clear else " (less than the planner's obstacle gap)"))
             ground_z = p_exit[2] - self.config.exit_height_above_ground_m
             budget = check_wire_budget(path, p_exit, max_wire, max_wire_m=max_wire, p_world_bar=t.p_world,

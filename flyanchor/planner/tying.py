@@ -65,6 +65,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial import cKDTree
 
 from flyanchor.frames import invert_transform, transform_points
 from flyanchor.validate import check_in_range, check_points, check_positive, check_transform, check_vector
@@ -85,7 +86,9 @@ class TyingPlanConfig(BaseModel):
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
     extra_turns: int = Field(1, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.")
     obstacle_gap_m: float = Field(0.10, ge=0.0, le=2.0, description="Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.")
-    along_bar_shifts_m: tuple[float, ...] = Field((0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3), min_length=1, description="Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target is flown, else the one with the largest gap (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.")
+    along_bar_shifts_m: tuple[float, ...] = Field((0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3), min_length=1, description="Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap (see shift_min_gain_m) (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.")
+    shift_min_gain_m: float = Field(0.02, ge=0.0, le=1.0, description="A shift later in along_bar_shifts_m replaces the best one so far only if its clearance is larger by more than this [m] (the cliff's wall edge, along the whole bar, is 0.217 m from the unshifted path and 0.220 m from one shifted 0.1 m: the path stays unshifted).")
+    own_target_margin_m: float = Field(0.06, ge=0.0, le=1.0, description="Obstacle-map points within the target's radius plus this of its axis line are the target itself, not obstacles [m] (depth noise ≈ 1.5 cm at 3 m, axis error ≈ 5 mm).")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
 
 
@@ -163,13 +166,41 @@ def path_clearance_m(path_world: ArrayLike, capsules_p0_world: ArrayLike, capsul
     return float(d.min())
 
 
+def path_point_clearance_m(path_world: ArrayLike, points_world: ArrayLike, samples_per_segment: int = 20) -> float:
+    """Smallest distance [m] from the polyline ``path_world`` (N, 3) [m; world] to the obstacle points
+    ``points_world`` (K, 3) [m; world] (surface samples, e.g. :class:`~flyanchor.targets.obstacle_map.ObstacleMap`);
+    inf without points."""
+    pts = sample_polyline(path_world, samples_per_segment)
+    obs = np.asarray(points_world, dtype=float).reshape(-1, 3)
+    if not np.isfinite(obs).all():
+        raise ValueError("points_world must be finite")
+    if len(obs) == 0:
+        return math.inf
+    d, _ = cKDTree(obs).query(pts, k=1)
+    return float(np.min(d))
+
+
+def points_off_target(points_world: ArrayLike, T_world_target: ArrayLike, diameter_m: float, margin_m: float) -> NDArray[np.float64]:
+    """The points (K, 3) [m; world] farther than ``diameter_m``/2 + ``margin_m`` [m] from the target's
+    axis line (``T_world_target``'s y axis through its origin): what is not the target itself."""
+    obs = np.asarray(points_world, dtype=float).reshape(-1, 3)
+    T = check_transform("T_world_target", T_world_target)
+    check_positive("diameter_m", diameter_m)
+    check_positive("margin_m", margin_m, allow_zero=True)
+    rel = obs - T[:3, 3]
+    along = rel @ T[:3, 1]
+    d = np.linalg.norm(rel - along[:, None] * T[:3, 1][None, :], axis=1)
+    return obs[d > 0.5 * diameter_m + margin_m]
+
+
 @dataclass(frozen=True)
 class ClearPath:
     """Outcome of :func:`plan_clear_tying_path_world`.
 
     path_world: (N, 3) [m; world] the path to fly; shift_m: its shift along the bar (target y) [m];
-    clearance_m: smallest distance from the drone's centre to another known target's surface along it
-    [m] (inf without any); clear: whether that is at least drone_radius_m + obstacle_gap_m.
+    clearance_m: smallest distance from the drone's centre to another known target's surface or an
+    obstacle point along it [m] (inf without any); clear: whether that is at least drone_radius_m +
+    obstacle_gap_m.
     """
 
     path_world: NDArray[np.float64]
@@ -182,19 +213,32 @@ def plan_clear_tying_path_world(
     T_world_target: ArrayLike, diameter_m: float, config: TyingPlanConfig | None = None,
     p_world_exit: ArrayLike | None = None, *, capsules_p0_world: ArrayLike = (), capsules_p1_world: ArrayLike = (),
     capsules_radius_m: ArrayLike = (), visible_length_m: float | None = None,
+    obstacle_points_world: ArrayLike | None = None,
 ) -> ClearPath:
-    """:func:`plan_tying_path_world` kept clear of the other known targets (capsules (K, 3) / (K,) [m; world]).
+    """:func:`plan_tying_path_world` kept clear of the other known targets (capsules (K, 3) / (K,) [m; world])
+    and of ``obstacle_points_world`` (M, 3) [m; world] (an obstacle map's surfaces; the target's own
+    points, within its radius + ``own_target_margin_m`` of its axis, are dropped).
 
-    The shifts ``config.along_bar_shifts_m`` of the whole path along the bar are tried in order; the
-    first one whose path keeps ``drone_radius_m + obstacle_gap_m`` from every capsule is chosen, else
-    the one with the largest clearance. With ``visible_length_m`` [m], non-zero shifts that move the
-    first pass (the turns) beyond the seen part of the bar less 5 cm are skipped; when every shift is
-    skipped the unshifted path is flown.
+    The shifts ``config.along_bar_shifts_m`` of the whole path along the bar are tried in order. A
+    shift replaces the best one so far only when its clearance is larger by more than
+    ``shift_min_gain_m``; the first one so chosen that keeps ``drone_radius_m + obstacle_gap_m`` from
+    every capsule and point is flown, else the best (a wall along the whole bar, about as near to
+    every shift, leaves the path where the first shift put it). With ``visible_length_m`` [m], non-zero shifts that move the first pass
+    (the turns) beyond the seen part of the bar less 5 cm are skipped; when every shift is skipped
+    the unshifted path is flown.
     """
     cfg = config if config is not None else TyingPlanConfig()
     T = check_transform("T_world_target", T_world_target)
     base = plan_tying_path_world(T, diameter_m, cfg, p_world_exit)
     need = cfg.drone_radius_m + cfg.obstacle_gap_m
+    obs = np.zeros((0, 3)) if obstacle_points_world is None else check_points("obstacle_points_world", obstacle_points_world)
+    if len(obs):
+        obs = points_off_target(obs, T, diameter_m, cfg.own_target_margin_m)
+
+    def clearance(path: NDArray[np.float64]) -> float:
+        return min(path_clearance_m(path, capsules_p0_world, capsules_p1_world, capsules_radius_m),
+                   path_point_clearance_m(path, obs))
+
     y_first = float(path_world_to_target(T, base[1:2])[0, 1])
     half = None if visible_length_m is None else 0.5 * check_positive("visible_length_m", visible_length_m) - 0.05
     best: ClearPath | None = None
@@ -202,13 +246,13 @@ def plan_clear_tying_path_world(
         if dy != 0.0 and half is not None and abs(y_first + dy) > half:
             continue  # the turns would leave the seen part of the bar
         path = base + float(dy) * T[:3, 1]
-        gap = path_clearance_m(path, capsules_p0_world, capsules_p1_world, capsules_radius_m)
-        if gap >= need:
-            return ClearPath(path, float(dy), gap, True)
-        if best is None or gap > best.clearance_m:
-            best = ClearPath(path, float(dy), gap, False)
+        gap = clearance(path)
+        if best is None or gap > best.clearance_m + cfg.shift_min_gain_m:
+            best = ClearPath(path, float(dy), gap, gap >= need)
+            if best.clear:
+                return best
     if best is None:  # every shift skipped: fly the unshifted path
-        gap = path_clearance_m(base, capsules_p0_world, capsules_p1_world, capsules_radius_m)
+        gap = clearance(base)
         best = ClearPath(base, 0.0, gap, gap >= need)
     return best
 

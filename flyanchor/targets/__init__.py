@@ -9,8 +9,11 @@ from flyanchor.targets.manager import (
     orientation_residual,
     resolve_twin,
 )
+from flyanchor.targets.obstacle_map import ObstacleMap, ObstacleMapConfig
 
 __all__ = [
+    "ObstacleMap",
+    "ObstacleMapConfig",
     "TargetEstimate",
     "TargetFilter",
     "TargetObservation",
