@@ -20,6 +20,8 @@ from flyanchor.planner import (
     distance_to_axis,
     mirror_path_target,
     path_clearance_m,
+    path_point_clearance_m,
+    points_off_target,
     path_length_m,
     path_world_to_target,
     plan_clear_tying_path_world,
@@ -287,3 +289,50 @@ def test_clear_path_keeps_the_turns_on_the_seen_bar_and_reports_when_it_cannot_c
     other = plan_clear_tying_path_world(T, 0.05, cfg, capsules_p0_world=[q0], capsules_p1_world=[q1],
                                         capsules_radius_m=[0.02])
     assert other.clear and other.shift_m == pytest.approx(-0.1)
+
+
+def _capsule_surface_points(p0: np.ndarray, p1: np.ndarray, r: float, n_along: int = 60, n_around: int = 24) -> np.ndarray:
+    """Points (n_along·n_around, 3) on a cylinder's surface [m]."""
+    axis = (p1 - p0) / np.linalg.norm(p1 - p0)
+    u = np.cross(axis, [0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.cross(axis, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    s, th = np.meshgrid(np.linspace(0.0, 1.0, n_along), np.linspace(0.0, 2 * np.pi, n_around, endpoint=False))
+    return (p0 + s.reshape(-1, 1) * (p1 - p0) + r * (np.cos(th).reshape(-1, 1) * u + np.sin(th).reshape(-1, 1) * v))
+
+
+def test_point_clearance_and_the_targets_own_points() -> None:
+    path = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert path_point_clearance_m(path, [[0.5, 0.0, 0.3], [2.0, 0.0, 0.0]]) == pytest.approx(0.3, abs=1e-9)
+    assert path_point_clearance_m(path, np.zeros((0, 3))) == math.inf
+    with pytest.raises(ValueError, match="finite"):
+        path_point_clearance_m(path, [[np.nan, 0.0, 0.0]])
+    # a bar along the target y through (1, 2, 3): its surface (radius 2.5 cm) is the target, a point 0.2 m off is not
+    T = make_transform(Rotation.from_euler("z", 30, degrees=True), [1.0, 2.0, 3.0])
+    bar = transform_points(T, _capsule_surface_points(np.array([0.0, -0.5, 0.0]), np.array([0.0, 0.5, 0.0]), 0.025))
+    off = transform_points(T, np.array([[0.0, 0.1, 0.2]]))
+    kept = points_off_target(np.vstack([bar, off]), T, 0.05, 0.06)
+    np.testing.assert_allclose(kept, off)
+
+
+def test_clear_path_avoids_mapped_surfaces_as_it_avoids_capsules() -> None:
+    # the neighbour of the capsule test above, given only as its surface points (an obstacle map), plus
+    # the bar's own surface points, which must not count: the same +0.3 m shift
+    T = np.eye(4)
+    cfg = TyingPlanConfig(second_pass="parallel")
+    p0, p1, r = np.array([-1.0, -0.15, -0.35]), np.array([1.0, -0.15, -0.35]), 0.03
+    neighbour = _capsule_surface_points(p0, p1, r, n_along=400)
+    own = _capsule_surface_points(np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0]), 0.025, n_along=200)
+    clear = plan_clear_tying_path_world(T, 0.05, cfg, obstacle_points_world=np.vstack([neighbour, own]))
+    assert clear.clear and clear.shift_m == pytest.approx(0.3)
+    assert _brute_gap(clear.path_world, p0, p1, r) == pytest.approx(clear.clearance_m, abs=0.01)
+    # a wall under the whole bar, 0.21 m below the path's lowest side, is about as near to every
+    # shift: no shift gains shift_min_gain_m, the path stays unshifted and is reported as not clear
+    a = tube_half_side_m(0.05, cfg)
+    gx, gy = np.meshgrid(np.linspace(-1.0, 1.0, 81), np.linspace(-1.5, 1.5, 121))
+    wall = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -a - 0.21)])
+    flat = plan_clear_tying_path_world(T, 0.05, cfg, obstacle_points_world=wall)
+    assert flat.shift_m == 0.0 and not flat.clear
+    assert flat.clearance_m == pytest.approx(0.21, abs=1e-6)
+    with pytest.raises(ValueError, match="obstacle_points_world"):
+        plan_clear_tying_path_world(T, 0.05, cfg, obstacle_points_world=np.zeros((3, 2)))
