@@ -18,8 +18,9 @@ It reads simulator truth (``world.truth``, ``world.index``) and the stack's stat
 that draws random numbers or advances the world, so a run is the same with and without it.
 
 Topics: ``/camera/rgb`` (foxglove.CompressedImage), ``/camera/depth`` (foxglove.RawImage, 16UC1 mm),
-``/camera/calibration``, ``/camera/detections`` (foxglove.ImageAnnotations), ``/perception/clusters``
-and ``/perception/cloud`` (foxglove.PointCloud, world frame), ``/tf`` (foxglove.FrameTransforms:
+``/camera/calibration``, ``/camera/detections`` (foxglove.ImageAnnotations), ``/perception/clusters``,
+``/perception/cloud`` and ``/perception/obstacles`` (the scan's obstacle map, once as the scan ends)
+(foxglove.PointCloud, world frame), ``/tf`` (foxglove.FrameTransforms:
 ``world`` → ``camera`` (the stack's pose of the optical frame), ``cubix`` (truth), ``target_<id>``
 (estimates), ``anchor_<i>_est`` / ``anchor_<i>_truth``), ``/scene/wires``, ``/scene/targets``,
 ``/scene/anchors`` (foxglove.SceneUpdate), ``/mission/state`` (flyanchor.MissionState), ``/mission/log``
@@ -264,6 +265,8 @@ class MissionRecorder:
         t = float(self.world.t)
         phase = getattr(self.runner, "phase", "init")
         if phase != self._last_phase:
+            if self._last_phase == "scan" and self.writer is not None and self.runner is not None:
+                self._write_obstacles(t)
             self._last_phase = phase
             self.trace.phase_log.append((phase, t))
             if self.writer is not None:
@@ -274,6 +277,12 @@ class MissionRecorder:
         if self.writer is not None and self._due(t, self._next_scene):
             self._next_scene = t + 1.0 / self.config.scene_rate_hz
             self._write_scene(t)
+
+    def _write_obstacles(self, t: float) -> None:
+        """The scan's obstacle map (what the tying paths were kept clear of), once, as the scan ends."""
+        obstacles = getattr(self.runner, "obstacles", None)
+        if obstacles is not None:
+            self.writer.point_cloud("/perception/obstacles", t, obstacles.points_world(), "world")
 
     def _sample_state(self, t: float, phase: str) -> None:
         w = self.world
