@@ -145,6 +145,7 @@ def test_recording_holds_camera_perception_and_truth(hidden_run: tuple[dict[str,
     pts = np.frombuffer(base64.b64decode(obstacles[1]["data"]), "<f4").reshape(-1, 3).astype(float)
     d_bar = np.array([distance_to_line(q, bar.p0_world, bar.p1_world) for q in pts])
     assert len(pts) > 500 and np.count_nonzero(np.abs(d_bar - bar.radius_m) < 0.03) >= 10
+    assert report["obstacle_map"] == {"voxels": len(pts), "frames": 30}  # 5 scan views x 6 frames
     # The anchor's truth is recorded, its estimate is not (never recognised).
     states = [m for _, m in msgs["/mission/state"]]
     assert all(s["anchors"][0]["p_est"] is None for s in states) and states[-1]["anchors"][0]["p_truth"] is not None

@@ -167,5 +167,8 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                  "drift_estimate_m": r.delta_world.tolist(),
                  "drift_truth_m": None if truth_d is None else truth_d.tolist(),
                  "drift_error_m": None if truth_d is None else float(np.linalg.norm(r.delta_world - truth_d))}
+    obstacles = getattr(runner, "obstacles", None)
+    obstacle_map = None if obstacles is None else {"voxels": len(obstacles), "frames": obstacles.n_frames}
     return {"targets": targets, "wires": wires, "anchors": anchors, "drive": drive, "relocalise": reloc,
+            "obstacle_map": obstacle_map,
             "success": bool(log["failure"] is None and wires and all(w["tied"] for w in wires) and len(wires) == len(runner.anchors))}
