@@ -33,8 +33,8 @@ from flyanchor.recognition.detection import Detector
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
-from flyanchor.targets.obstacle_map import ObstacleMap
 from flyanchor.targets.manager import TargetObservation, TargetsManager
+from flyanchor.targets.obstacle_map import ObstacleMap
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
                                         tension_distribution_force, winch_speeds, with_position)

@@ -86,7 +86,7 @@ class TyingPlanConfig(BaseModel):
     mirror: bool = Field(False, description="Reflect the path about the target XZ plane (y → -y).")
     extra_turns: int = Field(1, ge=0, le=3, description="Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.")
     obstacle_gap_m: float = Field(0.10, ge=0.0, le=2.0, description="Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.")
-    along_bar_shifts_m: tuple[float, ...] = Field((0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3), min_length=1, description="Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap (see shift_min_gain_m) (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.")
+    along_bar_shifts_m: tuple[float, ...] = Field((0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3), min_length=1, description="Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap, see shift_min_gain_m (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.")
     shift_min_gain_m: float = Field(0.02, ge=0.0, le=1.0, description="A shift later in along_bar_shifts_m replaces the best one so far only if its clearance is larger by more than this [m] (the cliff's wall edge, along the whole bar, is 0.217 m from the unshifted path and 0.220 m from one shifted 0.1 m: the path stays unshifted).")
     own_target_margin_m: float = Field(0.06, ge=0.0, le=1.0, description="Obstacle-map points within the target's radius plus this of its axis line are the target itself, not obstacles [m] (depth noise ≈ 1.5 cm at 3 m, axis error ≈ 5 mm).")
     second_pass: Literal["auto", "parallel", "riding"] = Field("auto", description="'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.")
@@ -223,9 +223,9 @@ def plan_clear_tying_path_world(
     shift replaces the best one so far only when its clearance is larger by more than
     ``shift_min_gain_m``; the first one so chosen that keeps ``drone_radius_m + obstacle_gap_m`` from
     every capsule and point is flown, else the best (a wall along the whole bar, about as near to
-    every shift, leaves the path where the first shift put it). With ``visible_length_m`` [m], non-zero shifts that move the first pass
-    (the turns) beyond the seen part of the bar less 5 cm are skipped; when every shift is skipped
-    the unshifted path is flown.
+    every shift, leaves the path where the first shift put it). With ``visible_length_m`` [m],
+    non-zero shifts that move the first pass (the turns) beyond the seen part of the bar less 5 cm
+    are skipped; when every shift is skipped the unshifted path is flown.
     """
     cfg = config if config is not None else TyingPlanConfig()
     T = check_transform("T_world_target", T_world_target)
