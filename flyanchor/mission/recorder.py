@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
 from flyanchor.mission.mcap_writer import FoxgloveMcapWriter, entity, pose, rgba, vec3
+from flyanchor.recognition.cloud import strided_depth_to_points
 
 __all__ = ["MISSION_STATE_SCHEMA", "MissionRecorder", "MissionTrace", "RecordingConfig", "TappedCamera", "TappedDetector"]
 
@@ -192,19 +193,6 @@ def _q_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
     a = np.asarray(axis, float) / np.linalg.norm(axis)
     r, _ = Rotation.align_vectors([a], [[0.0, 0.0, 1.0]])
     return r.as_matrix()
-
-
-def _strided_cloud(depth_m: NDArray[np.floating], K: Any, T_world_camera: NDArray[np.float64], stride: int,
-                   min_range_m: float = 0.3, max_range_m: float = 8.0) -> NDArray[np.float64]:
-    """Every ``stride``-th pixel of a depth image (H, W) [m] back-projected with intrinsics ``K`` (pixel
-    centres at integer coordinates, as :mod:`flyanchor.recognition.cloud`) → points (N, 3) [m; world]."""
-    z = np.asarray(depth_m, dtype=np.float64)[::stride, ::stride]
-    valid = np.isfinite(z) & (z >= min_range_m) & (z <= max_range_m)
-    rows, cols = np.nonzero(valid)
-    zv = z[rows, cols]
-    p_cam = np.stack([(cols * stride - K.cx) * zv / K.fx, (rows * stride - K.cy) * zv / K.fy, zv], axis=1)
-    T = np.asarray(T_world_camera, dtype=np.float64)
-    return p_cam @ T[:3, :3].T + T[:3, 3]
 
 
 class MissionRecorder:
@@ -403,7 +391,7 @@ class MissionRecorder:
         if c.record_cloud:
             from flyanchor.recognition.clustering import voxel_downsample
 
-            pts = _strided_cloud(frame.depth_m, K, frame.T_world_camera, c.depth_stride)
+            pts = strided_depth_to_points(frame.depth_m, K, frame.T_world_camera, c.depth_stride, min_range_m=0.3, max_range_m=8.0)
             wr.point_cloud("/perception/cloud", t, voxel_downsample(pts, c.cloud_voxel_m) if len(pts) else pts, "world")
         self._pending = frame
         self.frames_recorded += 1

@@ -160,3 +160,30 @@ def depth_to_points(
         depth, intrinsics, box, T_world_camera, shrink_ratio=1.0, depth_scale=depth_scale,
         min_range_m=min_range_m, max_range_m=max_range_m,
     )
+
+
+def strided_depth_to_points(
+    depth_m: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    T_world_camera: ArrayLike,
+    stride: int,
+    *,
+    min_range_m: float = 0.0,
+    max_range_m: float = np.inf,
+) -> NDArray[np.float64]:
+    """Every ``stride``-th row and column of a float depth image (H, W) [m] within
+    [``min_range_m``, ``max_range_m``] (0 and NaN dropped), back-projected with ``intrinsics`` (pixel
+    centres at integer coordinates, as :func:`backproject_window`) through ``T_world_camera`` (4, 4)
+    → points (N, 3) [m; world], row-major pixel order."""
+    T = check_transform("T_world_camera", T_world_camera)
+    z = np.asarray(depth_m, dtype=np.float64)[::stride, ::stride]
+    valid = (z > 0.0) & (z >= min_range_m) & (z <= max_range_m)
+    if not np.isfinite(max_range_m):
+        valid &= np.isfinite(z)
+    rows, cols = np.nonzero(valid)
+    zv = z[rows, cols]
+    p_cam = np.empty((zv.size, 3))
+    p_cam[:, 0] = (cols * stride - intrinsics.cx) * (zv / intrinsics.fx)
+    p_cam[:, 1] = (rows * stride - intrinsics.cy) * (zv / intrinsics.fy)
+    p_cam[:, 2] = zv
+    return p_cam @ T[:3, :3].T + T[:3, 3]

@@ -22,8 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.recognition.cloud import check_depth_image
-from flyanchor.validate import check_transform
+from flyanchor.recognition.cloud import check_depth_image, strided_depth_to_points
 
 __all__ = ["ObstacleMap", "ObstacleMapConfig"]
 
@@ -70,17 +69,9 @@ class ObstacleMap:
         depth = check_depth_image(depth_m, intrinsics)
         if np.issubdtype(depth.dtype, np.integer):
             raise ValueError(f"depth_m must be float metres, got dtype {depth.dtype}")
-        T = check_transform("T_world_camera", T_world_camera)
         c = self.config
-        s = c.pixel_stride
-        z = depth[::s, ::s].astype(np.float64)
-        rows, cols = np.nonzero((z >= c.min_range_m) & (z <= c.max_range_m))  # NaN and 0 drop out
-        zv = z[rows, cols]
-        p_cam = np.empty((zv.size, 3))
-        p_cam[:, 0] = (cols * s - intrinsics.cx) * (zv / intrinsics.fx)
-        p_cam[:, 1] = (rows * s - intrinsics.cy) * (zv / intrinsics.fy)
-        p_cam[:, 2] = zv
-        p_world = p_cam @ T[:3, :3].T + T[:3, 3]
+        p_world = strided_depth_to_points(depth, intrinsics, T_world_camera, c.pixel_stride,
+                                          min_range_m=c.min_range_m, max_range_m=c.max_range_m)
         self.n_frames += 1
         if not len(p_world):
             return 0
