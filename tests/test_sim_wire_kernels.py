@@ -204,7 +204,7 @@ def test_self_contact_pushes_crossing_segments_apart_like_the_reference(n_candid
 @pytest.mark.parametrize("free", [False, True])
 def test_compiled_substep_equals_the_phase_by_phase_substep(free: bool) -> None:
     """``wire_kernels.substep`` (one kernel) and ``Wire._substep_phases`` (the phase methods one by one)
-    step a wire over a bar, onto a box and the ground, winding, bit for bit."""
+    step a wire over a bar, onto a box and the ground, winding: the state bit for bit, the end pulls to rounding."""
     from flyanchor.sim.wire import Box
 
     obstacles = [Capsule([0.5, -1.0, 0.21], [0.5, 1.0, 0.215], 0.02), Box([1.2, 0.0, 0.1], np.eye(3), [0.2, 0.5, 0.1]), Plane()]
@@ -218,6 +218,9 @@ def test_compiled_substep_equals_the_phase_by_phase_substep(free: bool) -> None:
             else:
                 w.step(0.002, [0.0, 0.0, 1.0], [1.6 - 0.004 * k, 0.001 * k, 0.9 - 0.004 * k], paid_out_m=2.4 - 0.001 * k)
         _assert_same_state(wires[0], wires[1], 0.0)
-        assert wires[0].force_on_exit_world.tolist() == wires[1].force_on_exit_world.tolist()
+        # the end pulls divide by |segment|: the kernel computes it as the x86 OpenBLAS ddot sums (fma
+        # chain), the phases call np.linalg.norm, whose BLAS kernel depends on the CPU (one ulp apart
+        # on an AMD EPYC); the state above stays bit for bit
+        np.testing.assert_allclose(wires[0].force_on_exit_world, wires[1].force_on_exit_world, rtol=1e-14, atol=1e-15)
         pinned += int(wires[0]._cmask.sum())
     assert pinned > 0  # the bar contacts were exercised
