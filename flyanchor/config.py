@@ -23,6 +23,7 @@ from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.pipeline import RecognitionConfig
 from flyanchor.targets.manager import TargetsConfig
 from flyanchor.targets.obstacle_map import ObstacleMapConfig
+from flyanchor.targets.poles import PolesConfig
 from flyanchor.targets.relocalise import RelocaliseConfig
 from flyanchor.wire_drive.drive import DriveConfig
 from flyanchor.wire_drive.statics import WireDriveConfig
@@ -63,6 +64,7 @@ class StackConfig(BaseModel):
     targets: TargetsConfig = Field(default_factory=TargetsConfig, description="targets manager (Kalman filter per target)")
     relocalise: RelocaliseConfig = Field(default_factory=RelocaliseConfig, description="CubiX's V-SLAM drift estimated from the mapped targets seen again after the scan")
     obstacles: ObstacleMapConfig = Field(default_factory=ObstacleMapConfig, description="the scan's depth obstacle map (surfaces the detector may have missed), kept clear by the tying paths")
+    poles: PolesConfig = Field(default_factory=PolesConfig, description="the obstacle map's vertical poles (a frame's posts), landmarks of the relocalisation across them")
     planner: TyingPlanConfig = Field(default_factory=TyingPlanConfig, description="tying trajectory planner")
     sequencer: SequencerConfig = Field(default_factory=SequencerConfig, description="waypoint sequencer")
     tail_wind: TailWindConfig = Field(default_factory=TailWindConfig, description="winding the wire's tail onto the target after the tying path")

@@ -72,6 +72,20 @@ obstacles:
   min_frames: 3  # A voxel is an obstacle once seen in this many frames [frames].
   min_range_m: 0.4  # Depth nearer than this is not mapped [m] (the D455's minimum range).
   max_range_m: 5.0  # Depth farther than this is not mapped [m] (noise grows as z²).
+# the obstacle map's vertical poles (a frame's posts), landmarks of the relocalisation across them
+poles:
+  enabled: true  # Use the upright poles the scan saw (a frame's posts) as landmarks of the V-SLAM drift across them (x and y): bars along one axis leave the drift along it unobserved.
+  min_height_above_ground_m: 0.3  # Map points lower than this above the ground CubiX stands on are not poles (the ground, clutter on it) [m].
+  target_margin_m: 0.08  # Map points within a mapped target's radius plus this of its axis line are not poles (the bar, where it meets its posts) [m].
+  link_m: 0.07  # Euclidean clustering link distance between map points [m] (the obstacle map's 0.04 m voxels touch diagonally within 0.069 m).
+  min_extent_m: 0.6  # A pole's points span at least this in height [m].
+  max_radius_m: 0.08  # A pole's points lie within this horizontal distance of its vertical line [m] (a post of radius 3-4 cm in 4 cm voxels: ≤ 6 cm; a tree trunk of 13 cm is not a pole).
+  min_cluster_points: 10  # Clusters with fewer map points are not poles [-].
+  gate_m: 0.1  # A depth point within this horizontal distance of a pole's line (and inside its height range) is the pole's [m].
+  end_trim_m: 0.05  # The height range used is the pole's, less this at each end [m].
+  min_points: 12  # A frame observes a pole with at least this many of its points [-].
+  min_span_m: 0.3  # ... spanning at least this in height [m] (a drone or a wire crossing the gate is short).
+  pixel_stride: 4  # Every this-many-th row and column of a depth frame is used for the poles [px].
 # tying trajectory planner
 planner:
   clearance_m: 0.1  # Free gap kept between the bar surface and the drone's hull [m].

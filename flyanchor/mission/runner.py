@@ -30,11 +30,13 @@ from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
 from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_clear_tying_path_world
 from flyanchor.recognition.detection import Detector
+from flyanchor.recognition.cloud import strided_depth_to_points
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
 from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
 from flyanchor.targets.manager import TargetObservation, TargetsManager
 from flyanchor.targets.obstacle_map import ObstacleMap
+from flyanchor.targets.poles import Pole, extract_poles, observe_pole, pole_reference
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
                                         tension_distribution_force, winch_speeds, with_position)
@@ -151,6 +153,10 @@ class MissionRunner:
         #: V-SLAM drift against the target map, from targets seen again after the scan (None until then, or off)
         self.reloc: MapRelocaliser | None = None
         self.reloc_t_last_s: float | None = None  # when a sighting last updated it [s]
+        #: the obstacle map's vertical poles, relocalisation landmarks across them [m; map frame]
+        self.poles: list[Pole] = []
+        self.pole_updates = 0  # pole sightings the relocaliser used
+        self._scan_points: list[NDArray[np.float64]] = []  # each scan view's last frame (N, 3) [m; world], for the poles
 
     # -------------------------------------------------------------------------------- helpers
     def _T_world_cubix(self) -> NDArray[np.float64]:
@@ -181,7 +187,7 @@ class MissionRunner:
             self.reloc.predict(self.dt)
         if frame is not None and flying:
             all_dets = self.detector.detect(frame.rgb)
-            self._relocalise(frame, [d for d in all_dets if d.label in ("bar", "branch")])
+            self._relocalise(frame, all_dets)
             T_world_camera = self.reloc.correct_transform(frame.T_world_camera) if self.reloc is not None else frame.T_world_camera
             dets = [d for d in all_dets if d.label == "anchor"]
             if dets:
@@ -204,14 +210,31 @@ class MissionRunner:
         for a in flying:
             self._control(a, a in active)
 
-    def _relocalise(self, frame: Any, target_dets: list) -> None:
-        """Targets seen again in ``frame`` (their boxes ``target_dets``) update the V-SLAM drift estimate."""
-        if self.reloc is None or not target_dets:
+    def _relocalise(self, frame: Any, dets: list) -> None:
+        """Targets and poles seen again in ``frame`` (its detections ``dets``) update the V-SLAM drift estimate."""
+        if self.reloc is None:
             return
-        for ob in recognise_targets(frame.depth_m, target_dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
-            if isinstance(ob, RecognisedTarget):
-                if self.reloc.update(ob.p_world, ob.T_world_target[:3, 1]):
+        target_dets = [d for d in dets if d.label in ("bar", "branch")]
+        if target_dets:
+            for ob in recognise_targets(frame.depth_m, target_dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
+                if isinstance(ob, RecognisedTarget):
+                    if self.reloc.update(ob.p_world, ob.T_world_target[:3, 1]):
+                        self.reloc_t_last_s = self.rig.time_s
+        if self.poles:
+            depth = np.array(frame.depth_m, dtype=np.float64)  # a drone in front of a post is not the post
+            h, w = depth.shape
+            for d in dets:
+                if d.label == "anchor":
+                    x0, y0, x1, y1 = d.box_xyxy
+                    depth[max(0, int(y0) - 4):min(h, int(math.ceil(y1)) + 4), max(0, int(x0) - 4):min(w, int(math.ceil(x1)) + 4)] = 0.0
+            c = self.stack.obstacles
+            pts = strided_depth_to_points(depth, frame.intrinsics, frame.T_world_camera, self.stack.poles.pixel_stride,
+                                          min_range_m=c.min_range_m, max_range_m=c.max_range_m)
+            for pole in self.poles:
+                p_obs = observe_pole(pts, pole, self.reloc.delta_world, self.stack.poles)
+                if p_obs is not None and self.reloc.update(p_obs, np.array([0.0, 0.0, 1.0])):
                     self.reloc_t_last_s = self.rig.time_s
+                    self.pole_updates += 1
 
     def _keep_locked_taut(self) -> None:
         """While other anchors launch and tie, each locked wire is kept taut: a held winch keeps its
@@ -297,9 +320,23 @@ class MissionRunner:
         if len(usable) < len(self.anchors):
             raise PhaseFailure("scan", None, f"found {len(usable)} usable converged targets "
                                f"(of {len(self.targets.targets)} seen), need {len(self.anchors)}")
-        if self.stack.relocalise.enabled:  # the map is fixed from here on: the targets become landmarks
-            self.reloc = MapRelocaliser([MapTarget(t.p_world, t.T_world_target[:3, 1]) for t in self.targets.targets
-                                         if t.converged], self.stack.relocalise)
+        if self.stack.relocalise.enabled:  # the map is fixed from here on: the targets (and poles) become landmarks
+            landmarks = [MapTarget(t.p_world, t.T_world_target[:3, 1]) for t in self.targets.targets if t.converged]
+            self.poles = self._map_poles()
+            landmarks += [MapTarget(p.p_world(), np.array([0.0, 0.0, 1.0])) for p in self.poles]
+            self.reloc = MapRelocaliser(landmarks, self.stack.relocalise)
+        self._scan_points = []
+
+    def _map_poles(self) -> list[Pole]:
+        """The obstacle map's vertical poles, placed as the scan's own frames see them (none unless the
+        obstacle map and the poles are enabled)."""
+        if not (self.stack.poles.enabled and self.stack.obstacles.enabled) or not self._scan_points:
+            return []
+        z_ground = float(self._p_world_exit(0)[2]) - self.config.exit_height_above_ground_m
+        lines = [(t.p_world, t.T_world_target[:3, 1], 0.5 * (t.diameter_m or 0.1)) for t in self.targets.targets]
+        found = extract_poles(self.obstacles.points_world(), z_ground, lines, self.stack.poles)
+        refs = [pole_reference(self._scan_points, p, self.stack.poles) for p in found]
+        return [p for p in refs if p is not None]
 
     def _scan_view(self) -> None:
         """Use ``scan_frames_per_aim`` frames of the head's current view: detections → targets."""
@@ -315,6 +352,11 @@ class MissionRunner:
             used += 1
             if self.stack.obstacles.enabled:
                 self.obstacles.add_frame(frame.depth_m, frame.intrinsics, frame.T_world_camera)
+                if used == self.config.scan_frames_per_aim and self.stack.poles.enabled and self.stack.relocalise.enabled:
+                    c = self.stack.obstacles
+                    self._scan_points.append(strided_depth_to_points(frame.depth_m, frame.intrinsics, frame.T_world_camera,
+                                                                     self.stack.poles.pixel_stride, min_range_m=c.min_range_m,
+                                                                     max_range_m=c.max_range_m))
             dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
             for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
                 if isinstance(ob, RecognisedTarget):

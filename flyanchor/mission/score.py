@@ -164,6 +164,7 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         k = int(np.clip(np.searchsorted(times, t_last), 0, len(times) - 1)) if (t_last is not None and len(times)) else None
         truth_d = rec.vslam_drift_m[k] if k is not None and rec.vslam_drift_m else None
         reloc = {"updates": r.n_accepted, "rejected": r.n_rejected, "t_last_update_s": t_last,
+                 "poles": len(getattr(runner, "poles", [])), "pole_updates": getattr(runner, "pole_updates", 0),
                  "drift_estimate_m": r.delta_world.tolist(),
                  "drift_truth_m": None if truth_d is None else truth_d.tolist(),
                  "drift_error_m": None if truth_d is None else float(np.linalg.norm(r.delta_world - truth_d))}
