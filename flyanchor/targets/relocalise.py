@@ -11,7 +11,9 @@ which the tying paths and tie points were planned:
 
 A bar constrains ``δ`` only across its axis (its centroid along the axis depends on what is in view),
 so each observation is the residual projected on the plane perpendicular to the map target's axis
-(two rows, ``B (p_obs − p_map)``, ``B`` (2, 3) an orthonormal basis of that plane). ``δ`` is a random
+(two rows, ``B (p_obs − p_map)``, ``B`` (2, 3) an orthonormal basis of that plane). A vertical pole
+(:mod:`flyanchor.targets.poles`: a frame's post) is a map target with a vertical axis: it gives the
+drift in x and y, which bars that all run along one axis cannot. ``δ`` is a random
 walk: ``predict`` adds ``drift_density²·dt`` per axis. The drift's rotation (yaw) is not estimated (its
 effect, ≈ 1 cm over 2.5 m after 150 s at 0.02 °/√s, stays in the noise).
 
