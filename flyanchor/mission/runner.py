@@ -24,7 +24,7 @@ from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
-from flyanchor.frames import invert_transform
+from flyanchor.frames import distance_to_line, invert_transform
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
@@ -40,7 +40,6 @@ from flyanchor.targets.poles import Pole, extract_poles, observe_pole, pole_refe
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 from flyanchor.wire_drive.drive import (climb_speed, plan_moves, reference_along, straight_lengths_m,
                                         tension_distribution_force, winch_speeds, with_position)
-from flyanchor.wire_drive.lock_check import hang_to_axis_m, hanging_fix_to_axis_m
 
 
 class MissionConfig(BaseModel):
@@ -220,13 +219,22 @@ class MissionRunner:
             self._control(a, a in active)
 
     def _watch_hanging(self, hanging: list[Anchor], cands: NDArray[np.float64]) -> None:
-        """Each hanging drone's camera fix among the anchor candidates ``cands`` (M, 3) [m; map frame]
-        (:func:`~flyanchor.wire_drive.lock_check.hanging_fix_to_axis_m`), logged as its distance to the target's axis."""
+        """Each hanging drone's camera fix among the anchor candidates ``cands`` (M, 3) [m; map frame]: the
+        one nearest its tie point, within ``hang_fix_gate_m``; logged as its distance to the target's axis."""
         for a in hanging:
-            t = self._target(a.target_id)
-            d = hanging_fix_to_axis_m(cands, a.p_world_tie, t.p_world, t.T_world_target[:3, 1], self.config.hang_fix_gate_m)
-            if d is not None:
-                a.hang_fixes.append((self.rig.time_s, d))
+            d_tie = np.linalg.norm(cands - a.p_world_tie, axis=1)
+            j = int(np.argmin(d_tie))
+            if d_tie[j] <= self.config.hang_fix_gate_m:
+                t = self._target(a.target_id)
+                d_axis = distance_to_line(cands[j], t.p_world, t.p_world + t.T_world_target[:3, 1])
+                a.hang_fixes.append((self.rig.time_s, float(d_axis)))
+
+    def _hang_to_axis(self, a: Anchor) -> float | None:
+        """Median distance [m] of ``a``'s camera fixes to its target's axis over the last ``hang_fix_window_s``
+        of its hanging; None when the camera did not see it then."""
+        t0 = self.rig.time_s - self.config.hang_fix_window_s
+        d = [d for t, d in a.hang_fixes if t >= t0]
+        return float(np.median(d)) if d else None
 
     def _relocalise(self, frame: Any, dets: list) -> None:
         """Targets and poles seen again in ``frame`` (its detections ``dets``) update the V-SLAM drift estimate."""
@@ -546,7 +554,7 @@ class MissionRunner:
                         w.hold()
                         a.state = "locked"
                         a.rewinding = False
-                        a.hang_to_axis_m = hang_to_axis_m(a.hang_fixes, self.rig.time_s, self.config.hang_fix_window_s)
+                        a.hang_to_axis_m = self._hang_to_axis(a)
                     elif not a.rewinding:  # draw the hanging drone in until its hook catches at the crossing
                         self._wind_in_slowly(a, floor)
                     elif w.read().paid_out_m <= floor + 1e-3:
