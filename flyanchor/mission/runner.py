@@ -24,7 +24,7 @@ from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
-from flyanchor.frames import distance_to_line, invert_transform
+from flyanchor.frames import invert_transform
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
@@ -80,8 +80,6 @@ class MissionConfig(BaseModel):
     phase_timeout_s: float = Field(60.0, gt=0.0, description="timeout of each phase [s]")
     tying_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tying flight: a side's paths with the extra turn took 43–47 s in four_frames and once more than phase_timeout_s (60 s: the mission failed in 'tying') [s]")
     tension_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]")
-    hang_fix_gate_m: float = Field(0.5, gt=0.0, le=2.0, description="while a drone hangs on its wire (motors off), the camera's anchor fix nearest its tie point and within this of it is that drone's [m]")
-    hang_fix_window_s: float = Field(1.0, gt=0.0, description="when a wire locks, where its drone hangs is the median distance to the target's axis of its camera fixes over this last stretch of the hanging [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
 
@@ -131,8 +129,6 @@ class Anchor:
     t_hang: float = 0.0  # when its motors went off [s]
     paid_out_at_hang_m: float = 0.0  # its winch's paid-out length then [m]
     rewinding: bool = False  # locked, and being wound in again because its tension fell below the lock tension
-    hang_fixes: list[tuple[float, float]] = field(default_factory=list)  # (time [s], camera fix to its target's axis [m]) while hanging
-    hang_to_axis_m: float | None = None  # where the camera saw it hang when its wire locked: median distance to the target's axis [m]
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
 
 
@@ -185,15 +181,13 @@ class MissionRunner:
         self.rig.wait(self.dt)
         self._keep_locked_taut()
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
-        hanging = [a for a in self.anchors if a.state == "hanging" and a.p_world_tie is not None]
         frame = self.rig.camera.read()
         cands = np.zeros((0, 3))
         if self.reloc is not None:
             self.reloc.predict(self.dt)
-        if frame is not None and (flying or hanging):
+        if frame is not None and flying:
             all_dets = self.detector.detect(frame.rgb)
-            if flying:  # (the hanging drones' fixes are only watched: they change nothing else)
-                self._relocalise(frame, all_dets)
+            self._relocalise(frame, all_dets)
             T_world_camera = self.reloc.correct_transform(frame.T_world_camera) if self.reloc is not None else frame.T_world_camera
             dets = [d for d in all_dets if d.label == "anchor"]
             if dets:
@@ -206,9 +200,7 @@ class MissionRunner:
                 # target and the wire on it, in front of a drone behind it)
                 per_box = recognise_anchor_candidates(depth, dets, frame.intrinsics, T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for obs in per_box for o in obs]).reshape(-1, 3)
-        assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) and flying else [None] * len(flying)
-        if len(cands) and hanging:
-            self._watch_hanging(hanging, cands)
+        assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
         for a, j in zip(flying, assigned):
             if a.ekf.initialized:
                 a.ekf.predict(self.dt)
@@ -217,24 +209,6 @@ class MissionRunner:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
         for a in flying:
             self._control(a, a in active)
-
-    def _watch_hanging(self, hanging: list[Anchor], cands: NDArray[np.float64]) -> None:
-        """Each hanging drone's camera fix among the anchor candidates ``cands`` (M, 3) [m; map frame]: the
-        one nearest its tie point, within ``hang_fix_gate_m``; logged as its distance to the target's axis."""
-        for a in hanging:
-            d_tie = np.linalg.norm(cands - a.p_world_tie, axis=1)
-            j = int(np.argmin(d_tie))
-            if d_tie[j] <= self.config.hang_fix_gate_m:
-                t = self._target(a.target_id)
-                d_axis = distance_to_line(cands[j], t.p_world, t.p_world + t.T_world_target[:3, 1])
-                a.hang_fixes.append((self.rig.time_s, float(d_axis)))
-
-    def _hang_to_axis(self, a: Anchor) -> float | None:
-        """Median distance [m] of ``a``'s camera fixes to its target's axis over the last ``hang_fix_window_s``
-        of its hanging; None when the camera did not see it then."""
-        t0 = self.rig.time_s - self.config.hang_fix_window_s
-        d = [d for t, d in a.hang_fixes if t >= t0]
-        return float(np.median(d)) if d else None
 
     def _relocalise(self, frame: Any, dets: list) -> None:
         """Targets and poles seen again in ``frame`` (its detections ``dets``) update the V-SLAM drift estimate."""
@@ -554,7 +528,6 @@ class MissionRunner:
                         w.hold()
                         a.state = "locked"
                         a.rewinding = False
-                        a.hang_to_axis_m = self._hang_to_axis(a)
                     elif not a.rewinding:  # draw the hanging drone in until its hook catches at the crossing
                         self._wind_in_slowly(a, floor)
                     elif w.read().paid_out_m <= floor + 1e-3:

@@ -103,8 +103,6 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                         "flight_rmse_m": float(np.sqrt(np.mean(e_all**2))) if e_all.size else None,
                         "state": a.state, "target": a.target_id, "recognised": bool(a.ekf.initialized),
                         "camera_fixes": int(a.ekf.n_camera_accepted), "drone_mode": world.drones[a.index].mode,
-                        # the stack's own check of the lock: where the camera saw it hang (its target's axis) [m]
-                        "hang_to_axis_m": a.hang_to_axis_m, "hang_fixes": len(a.hang_fixes),
                         # the tail winding after the tying path: turns flown, and whether it came in close
                         "tail_wind_turns": None if a.winder is None else float(a.winder.turns),
                         "tail_wind_reached": None if a.winder is None else bool(a.winder.reached),
