@@ -176,3 +176,48 @@ def test_a_diverged_wire_stops_the_world_with_an_error_that_names_it(tension: fl
                 w.step()
     finally:
         w.close()
+
+
+def test_the_wires_drawn_are_those_in_view_and_the_image_is_as_with_every_segment() -> None:
+    """Wire segments outside the D455's frustum are not drawn: the RGB-D frame equals the one with every
+    segment drawn (bit for bit), the wires are in it, and the scene holds fewer geoms."""
+    import mujoco
+
+    from flyanchor.sim.scenario import DepthNoiseSpec
+
+    w = SimWorld("four_frames", seed=0)
+    try:
+        w.camera.noise = DepthNoiseSpec(enabled=False, min_range_m=0.0, max_range_m=50.0)
+        w.set_helipads(True)
+        for i in range(len(w.drones)):
+            w.winch_command(i, 3.0)
+        w.advance(1.0)
+        for i in range(len(w.drones)):
+            w.takeoff(i)
+        w.set_pan_tilt(0.7, -0.5)  # down at the front-left drones and their wires
+        w.advance(2.0)
+        rgba = np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32)
+
+        def every_segment(scene: mujoco.MjvScene) -> None:
+            for wire in w.wires:
+                x = wire.nodes_world
+                for k in range(len(x) - 1):
+                    g = scene.geoms[scene.ngeom]
+                    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9), rgba)
+                    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, w.config.wire_render_radius_m, x[k], x[k + 1])
+                    scene.ngeom += 1
+
+        cam = w.camera
+        n_segments = sum(wire.n_nodes - 1 for wire in w.wires)
+        drawn = cam.render(w.data)
+        n_drawn = cam._scene.ngeom - w.model.ngeom
+        cam.scene_hook = every_segment
+        ref = cam.render(w.data)
+        cam.scene_hook = None
+        bare = cam.render(w.data)
+        np.testing.assert_array_equal(drawn.rgb, ref.rgb)
+        np.testing.assert_array_equal(drawn.depth_m, ref.depth_m)
+        assert (drawn.rgb != bare.rgb).any(axis=-1).sum() > 200  # the wires are in the image
+        assert 0 < n_drawn < n_segments / 2
+    finally:
+        w.close()

@@ -38,6 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from flyanchor.frames import invert_transform, make_transform  # noqa: E402
+from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
 from flyanchor.sim.camera import D455Camera, RgbdFrame  # noqa: E402
 from flyanchor.sim.mjcf import (  # noqa: E402
     T_world_body,
@@ -489,14 +490,45 @@ class SimWorld:
 
     # -------------------------------------------------------------------------------- rendering
     def _draw_wires(self, scene: mujoco.MjvScene) -> None:
+        """Add every wire segment that can be in the D455's view to ``scene`` as a thin capsule.
+
+        A segment whose bounding sphere lies wholly outside the view frustum (behind the near plane or
+        beyond a side plane, with a 5 % wider field of view) cannot cover a pixel and is not drawn, so
+        the image is the same as with every segment drawn."""
         r = self.config.wire_render_radius_m
-        for wire in self.wires:
-            x = wire.nodes_world
-            for k in range(len(x) - 1):
-                if scene.ngeom >= scene.maxgeom:
-                    return
-                g = scene.geoms[scene.ngeom]
-                mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9),
-                                    np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32))
-                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, r, x[k], x[k + 1])
-                scene.ngeom += 1
+        segs = [(w.nodes_world[:-1], w.nodes_world[1:]) for w in self.wires if w.n_nodes > 1]
+        if not segs:
+            return
+        p0 = np.concatenate([a for a, _ in segs])
+        p1 = np.concatenate([b for _, b in segs])
+        visible = _segments_in_view(p0, p1, r, scene.camera[0], self.camera.intrinsics)
+        rgba = np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32)
+        zero3, zero9 = np.zeros(3), np.zeros(9)
+        for k in np.flatnonzero(visible):
+            if scene.ngeom >= scene.maxgeom:
+                return
+            g = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, zero3, zero3, zero9, rgba)
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, r, p0[k], p1[k])
+            scene.ngeom += 1
+
+
+def _segments_in_view(p0_world: NDArray[np.float64], p1_world: NDArray[np.float64], radius_m: float,
+                      gl_camera: mujoco.MjvGLCamera, intrinsics: CameraIntrinsics, fov_margin: float = 1.05) -> NDArray[np.bool_]:
+    """Which capsules ``p0_world`` → ``p1_world`` (M, 3) [m; world] of ``radius_m`` [m] may cover a pixel
+    of the camera (``gl_camera``: the scene's GL camera after ``mjv_updateScene``; ``intrinsics``: the
+    image's pinhole model): (M,) bool, False only when the bounding sphere lies wholly behind the near
+    plane or outside a side plane of the frustum widened by ``fov_margin`` [-]."""
+    pos = np.asarray(gl_camera.pos, dtype=np.float64)
+    fwd = np.asarray(gl_camera.forward, dtype=np.float64)
+    up = np.asarray(gl_camera.up, dtype=np.float64)
+    right = np.cross(fwd, up)
+    c = 0.5 * (p0_world + p1_world) - pos
+    rad = 0.5 * np.linalg.norm(p1_world - p0_world, axis=1) + radius_m + 1e-3
+    x, y, z = c @ right, c @ up, c @ fwd
+    K = intrinsics
+    tx = fov_margin * max(K.cx, K.width - K.cx) / K.fx
+    ty = fov_margin * max(K.cy, K.height - K.cy) / K.fy
+    nx, ny = math.hypot(1.0, tx), math.hypot(1.0, ty)
+    near = float(gl_camera.frustum_near)
+    return ((z > near - rad) & ((np.abs(x) - tx * z) / nx < rad) & ((np.abs(y) - ty * z) / ny < rad))
