@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from flyanchor.frames import wrap_angle, yaw_matrix
+from flyanchor.sim.tello_kernel import MODE_LANDING, MODE_OFF, MODE_RC, MODE_TAKING_OFF, control_params, flight_control
 from flyanchor.validate import check_positive
 
 #: Flight modes of :class:`TelloDrone`.
@@ -67,6 +68,10 @@ TelloMode = Literal["landed", "taking_off", "flying", "landing", "emergency"]
 TELLO_SIZE_M: tuple[float, float, float] = (0.098, 0.0925, 0.041)
 
 _RC_NAMES = ("a (right)", "b (forward)", "c (up)", "d (clockwise yaw)")
+
+#: The controller mode (:mod:`flyanchor.sim.tello_kernel`) of each flight mode.
+_KERNEL_MODES: dict[str, int] = {"landed": MODE_OFF, "emergency": MODE_OFF, "taking_off": MODE_TAKING_OFF,
+                                 "landing": MODE_LANDING, "flying": MODE_RC}
 
 
 class TelloParams(BaseModel):
@@ -174,15 +179,6 @@ def tello_mjcf(name: str, pos_world: tuple[float, float, float], yaw_world_rad: 
     )
 
 
-def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Cross product of two (3,) vectors (np.cross is slow for single small vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _check_rc(values: tuple[object, object, object, object]) -> NDArray[np.float64]:
     out = np.empty(4)
     for i, (label, v) in enumerate(zip(_RC_NAMES, values)):
@@ -234,10 +230,11 @@ class TelloDrone:
         self.events: deque[tuple[float, str]] = deque(maxlen=200)
 
         self._v_ref_world = np.zeros(3)
-        self._yaw_rate_ref = 0.0
-        self._yaw_ref = 0.0
+        self._yaw_state = np.zeros(2)  # (yaw-rate reference [rad/s], yaw reference [rad]) of the controller
         self._integ_world = np.zeros(3)
         self._integ2_world = np.zeros(3)
+        self._kernel_params = control_params(self.params)
+        self._wrench_world = np.zeros(6)  # motor force and torque [N, N m; world] of the last step
         self._stall_s = 0.0
         self._rest_s = 0.0
 
@@ -308,8 +305,7 @@ class TelloDrone:
             self._v_ref_world[:] = 0.0
             self._integ_world[:] = 0.0
             self._integ2_world[:] = 0.0
-            self._yaw_rate_ref = 0.0
-            self._yaw_ref = self._yaw_world
+            self._yaw_state[:] = (0.0, self._yaw_world)
             self._set_mode("taking_off", "takeoff command")
             return True
 
@@ -353,10 +349,13 @@ class TelloDrone:
             self._accel_world = (self._v_world - v_prev) / dt_s if self._t_s > 0 else np.zeros(3)
             self._t_s += dt_s
             self._update_mode(dt_s)
-            force_world, torque_world = self._control(dt_s)
-            self.data.xfrc_applied[self.body_id, :3] = force_world
-            self.data.xfrc_applied[self.body_id, 3:] = torque_world
-            motors_on = self._mode in ("taking_off", "flying", "landing")
+            mode = _KERNEL_MODES[self._mode]
+            flight_control(mode, self._rc, float(self._p_world[2] - self._p_takeoff_world[2]), self._v_world, self._R,
+                           self._omega_body, self._yaw_world, self._v_ref_world, self._integ_world, self._integ2_world,
+                           self._yaw_state, self._kernel_params, self.mass_kg, self._g, self._gravity_world,
+                           self._inertia_body, dt_s, self._wrench_world)
+            self.data.xfrc_applied[self.body_id] = self._wrench_world
+            motors_on = mode != MODE_OFF
             p = self.params
             if motors_on:
                 self._motor_time_s += dt_s
@@ -399,84 +398,6 @@ class TelloDrone:
             self._rest_s = self._rest_s + dt_s if still else 0.0
             if in_mode_s > 0.5 and self._rest_s >= 0.5:
                 self._set_mode("landed", "came to rest after emergency stop")
-
-    def _control(self, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Motor force and torque [N, N m; world frame] for the current mode."""
-        p = self.params
-        if self._mode in ("landed", "emergency"):
-            self._integ_world[:] = 0.0
-            self._integ2_world[:] = 0.0
-            return np.zeros(3), np.zeros(3)
-
-        # velocity set-point [world] and yaw-rate set-point [rad/s, about +z]
-        if self._mode == "taking_off":
-            h = self._p_world[2] - self._p_takeoff_world[2]
-            vz = float(np.clip(2.0 * (p.takeoff_height_m - h), -0.2, p.takeoff_speed_mps))
-            v_sp_world = np.array([0.0, 0.0, vz])
-            r_sp = 0.0
-        elif self._mode == "landing":
-            v_sp_world = np.array([0.0, 0.0, -p.landing_speed_mps])
-            r_sp = 0.0
-        else:
-            a, b, c, d = self._rc / 100.0
-            v_sp_body = np.array([b * p.v_at_rc100_mps, -a * p.v_at_rc100_mps, c * p.vz_at_rc100_mps])
-            v_sp_world = yaw_matrix(self._yaw_world) @ v_sp_body
-            n = math.sqrt(float(v_sp_world @ v_sp_world))
-            if n > p.max_speed_mps:
-                v_sp_world *= p.max_speed_mps / n
-            r_sp = -d * p.yaw_rate_at_rc100_rps
-
-        alpha = 1.0 - math.exp(-dt_s / p.tau_velocity_s)
-        a_ff_world = (v_sp_world - self._v_ref_world) / p.tau_velocity_s
-        self._v_ref_world = self._v_ref_world + alpha * (v_sp_world - self._v_ref_world)
-        alpha_yaw = 1.0 - math.exp(-dt_s / p.tau_yaw_s)
-        self._yaw_rate_ref += alpha_yaw * (r_sp - self._yaw_rate_ref)
-        self._yaw_ref = _wrap(self._yaw_ref + self._yaw_rate_ref * dt_s)
-        yaw_err = _wrap(self._yaw_ref - self._yaw_world)
-        if abs(yaw_err) > 0.5:  # blocked yaw: do not wind the reference up
-            self._yaw_ref = _wrap(self._yaw_world + math.copysign(0.5, yaw_err))
-
-        # PI velocity loop with gravity compensation and thrust/tilt limits
-        err = self._v_ref_world - self._v_world
-        a_cmd = (a_ff_world + p.velocity_gain_per_s * err + p.velocity_integral_gain_per_s2 * self._integ_world
-                 + p.position_integral_gain_per_s3 * self._integ2_world)
-        force = self.mass_kg * (a_cmd - self._gravity_world)
-        t_max = p.max_thrust_to_weight * self.mass_kg * self._g
-        fz = float(np.clip(force[2], 0.05 * self.mass_kg * self._g, t_max))
-        fxy_max = min(fz * math.tan(p.max_tilt_rad), math.sqrt(max(t_max**2 - fz**2, 0.0)))
-        fxy = force[:2]
-        nxy = math.hypot(fxy[0], fxy[1])
-        saturated = fz != force[2] or nxy > fxy_max
-        if nxy > fxy_max:
-            fxy = fxy * (fxy_max / nxy)
-        force_world = np.array([fxy[0], fxy[1], fz])
-        if not saturated:  # anti-windup: integrate only while the motors have authority
-            if p.velocity_integral_gain_per_s2 > 0:
-                self._integ_world += err * dt_s
-                lim = p.velocity_integral_limit_mps2 / p.velocity_integral_gain_per_s2
-                np.clip(self._integ_world, -lim, lim, out=self._integ_world)
-            if p.position_integral_gain_per_s3 > 0:
-                self._integ2_world += self._integ_world * dt_s
-                lim2 = p.velocity_integral_limit_mps2 / p.position_integral_gain_per_s3
-                np.clip(self._integ2_world, -lim2, lim2, out=self._integ2_world)
-
-        # attitude: body z along the force, heading yaw_ref (geometric PD on SO(3))
-        b3 = force_world / math.sqrt(float(force_world @ force_world))
-        b1c = np.array([math.cos(self._yaw_ref), math.sin(self._yaw_ref), 0.0])
-        b2 = _cross(b3, b1c)
-        b2 /= math.sqrt(float(b2 @ b2))
-        R_des = np.empty((3, 3))
-        R_des[:, 0] = _cross(b2, b3)
-        R_des[:, 1] = b2
-        R_des[:, 2] = b3
-        R = self._R
-        E = R_des.T @ R - R.T @ R_des
-        e_rot = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
-        omega_des_body = R.T @ np.array([0.0, 0.0, self._yaw_rate_ref])
-        e_omega = self._omega_body - omega_des_body
-        wn, zeta = p.attitude_bandwidth_rps, p.attitude_damping
-        torque_body = self._inertia_body * (-(wn**2) * e_rot - 2.0 * zeta * wn * e_omega)
-        return force_world, R @ torque_body
 
     # ------------------------------------------------------------------ reports
     @property
