@@ -17,7 +17,7 @@ from typing import Any
 
 from rich.console import Console
 
-from flyanchor.mission.simrun import LinkNotAvailable, check_link, resolve_detector_spec, run_simulated_mission
+from flyanchor.mission.simrun import SIM_LOOP_CHOICES, LinkNotAvailable, check_link, resolve_detector_spec, run_simulated_mission
 
 __all__ = ["LinkNotAvailable", "cmd_eval", "cmd_run", "recording_config_from_args", "register", "run_simulated_mission"]
 
@@ -92,7 +92,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
                                        camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
                                        mission_config=args.mission, out_dir=out,
                                        record=record, figures=not args.no_figures, progress=display.message,
-                                       display=display, realtime=args.realtime)
+                                       display=display, realtime=args.realtime, sim_loop=args.sim_loop)
     _print_report(report, out, console)
     files = report.get("outputs", {})
     console.print(f"outputs in {out}: report.json, {', '.join(files.get('figures', []))}"
@@ -117,7 +117,7 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
         return run_simulated_mission(args.scene, seed, detector=args.detector, link=args.link,
                                      camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
                                      mission_config=args.mission, out_dir=None if runs_dir is None else runs_dir / f"seed_{seed}", record=record,
-                                     figures=runs_dir is not None)
+                                     figures=runs_dir is not None, sim_loop=args.sim_loop)
 
     def on_run(seed: int, r: dict[str, Any]) -> None:
         tied = sum(bool(w["tied"]) for w in r["wires"])
@@ -145,6 +145,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
                    help="drone link: 'sim' in-process lock-step (deterministic); 'udp' every drone through DJITelloPy and "
                         "the Tello SDK emulator on loopback (127.0.0.2, 127.0.0.3, ...; simulated time, not bit-deterministic)")
+    p.add_argument("--sim-loop", choices=SIM_LOOP_CHOICES, default="pipelined",
+                   help="with --link sim: 'pipelined' (default) the stack's commands act one control period after the "
+                        "readings they follow, as on the robot, and the physics of that period runs on a second core beside "
+                        "the stack; 'pipelined-serial' the same run on one thread (identical results, slower); 'lockstep' "
+                        "commands act at once and the physics waits for the stack")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
     p.add_argument("--mission", default=None, help="mission config YAML (phase timeouts, tensions, scan aims; "

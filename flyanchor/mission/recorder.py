@@ -377,7 +377,7 @@ class MissionRecorder:
     # -------------------------------------------------------------------------------- camera
     def on_frame(self, frame: Any) -> None:
         """A frame the stack just read: RGB, depth, calibration and cloud when the camera record is due."""
-        t = float(self.world.t)
+        t = float(frame.timestamp_s)
         if self.writer is None or not self._due(t, self._next_camera):
             return
         self._next_camera = t + 1.0 / self.config.camera_rate_hz
@@ -402,7 +402,7 @@ class MissionRecorder:
         if self.writer is None or frame is None or rgb is not frame.rgb:
             return
         self._pending = None
-        t = float(self.world.t)
+        t = float(frame.timestamp_s)
         self.writer.box_annotations("/camera/detections", t, [(tuple(d.box_xyxy), d.label, float(d.score)) for d in detections],
                                     LABEL_COLORS)
         pts_all, box_id = [], []

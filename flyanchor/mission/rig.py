@@ -69,21 +69,7 @@ class SimRig:
         self.drones = [SimDroneLink(world, i) for i in range(len(world.drones))]
         self.winches = [SimWinchDrive(world, i) for i in range(len(world.winches))]
         self.camera.start()
-        # The robot's own CAD: geometry relative to its body, read once from the model at rest with the
-        # helipads unfolded (this is robot geometry, not world truth).
-        m, d = world.model, world.data
-        probe = mujoco.MjData(m)
-        probe.qpos[:] = d.qpos
-        for j in world.index.helipad_joint_ids:
-            probe.qpos[m.jnt_qposadr[j]] = 0.0  # unfolded
-        mujoco.mj_kinematics(m, probe)
-        T_cubix_world = invert_transform(T_world_body(probe, world.index.cubix_body_id))
-        self._T_cubix_init = [T_cubix_world @ T_world_site(probe, world.index.helipad_dock_site_ids[p])
-                              for p in world.index.drone_pads]
-        self._p_cubix_exit = [(T_cubix_world @ np.append(probe.site_xpos[world.index.winch_exit_site_ids[n]], 1.0))[:3]
-                              for n in world.exit_names]
-        pan_body = m.jnt_bodyid[world.index.tilt_joint_id]
-        self._p_cubix_head = (T_cubix_world @ np.append(probe.xanchor[world.index.tilt_joint_id], 1.0))[:3] if pan_body >= 0 else np.zeros(3)
+        self._T_cubix_init, self._p_cubix_exit, self._p_cubix_head = robot_geometry(world)
 
     @property
     def time_s(self) -> float:
@@ -114,6 +100,25 @@ class SimRig:
 
     def safe_stop(self) -> None:
         self.world.safe_stop()
+
+
+def robot_geometry(world: SimWorld) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]], NDArray[np.float64]]:
+    """The robot's own CAD, read once from the model at rest with the helipads unfolded (robot geometry,
+    not world truth): each drone's helipad init frame (4, 4), each wire's exit (3,) [m] and the head's
+    pan/tilt centre (3,) [m], all in CubiX's body frame."""
+    m, d = world.model, world.data
+    probe = mujoco.MjData(m)
+    probe.qpos[:] = d.qpos
+    for j in world.index.helipad_joint_ids:
+        probe.qpos[m.jnt_qposadr[j]] = 0.0  # unfolded
+    mujoco.mj_kinematics(m, probe)
+    T_cubix_world = invert_transform(T_world_body(probe, world.index.cubix_body_id))
+    T_cubix_init = [T_cubix_world @ T_world_site(probe, world.index.helipad_dock_site_ids[p]) for p in world.index.drone_pads]
+    p_cubix_exit = [(T_cubix_world @ np.append(probe.site_xpos[world.index.winch_exit_site_ids[n]], 1.0))[:3]
+                    for n in world.exit_names]
+    pan_body = m.jnt_bodyid[world.index.tilt_joint_id]
+    p_cubix_head = (T_cubix_world @ np.append(probe.xanchor[world.index.tilt_joint_id], 1.0))[:3] if pan_body >= 0 else np.zeros(3)
+    return T_cubix_init, p_cubix_exit, p_cubix_head
 
 
 def head_angles_to(T_world_cubix: NDArray[np.float64], p_cubix_head: NDArray[np.float64],

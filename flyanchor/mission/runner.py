@@ -181,7 +181,7 @@ class MissionRunner:
         self.rig.wait(self.dt)
         self._keep_locked_taut()
         flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
-        frame = self.rig.camera.read()
+        frame = self.rig.camera.read() if flying else None  # a frame nobody looks at is not taken
         cands = np.zeros((0, 3))
         if self.reloc is not None:
             self.reloc.predict(self.dt)

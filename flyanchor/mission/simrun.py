@@ -38,6 +38,14 @@ DetectorSpec = Union[str, Path, Callable[[Any], Any]]
 #: Drone links a simulated mission can run over.
 LINK_CHOICES: tuple[str, ...] = ("sim", "udp")
 
+#: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``pipelined``: the
+#: stack's commands act one control period after the readings they follow and the physics of that
+#: period runs on a second thread beside the stack (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`);
+#: ``pipelined-serial``: the same run with everything on one thread, one part after another (same
+#: results bit for bit); ``lockstep``: commands act at once, the physics waits for the stack
+#: (:class:`~flyanchor.mission.rig.SimRig`).
+SIM_LOOP_CHOICES: tuple[str, ...] = ("pipelined", "pipelined-serial", "lockstep")
+
 
 class LinkNotAvailable(ValueError):
     """The requested drone link cannot run the mission (kept for callers; every link of :data:`LINK_CHOICES` runs)."""
@@ -50,15 +58,34 @@ def check_link(link: str) -> str:
     raise ValueError(f"link must be one of {list(LINK_CHOICES)}, got {link!r}")
 
 
-def _build_rig(world: Any, link: str) -> Any:
-    """The rig of ``link`` over ``world`` (the caller closes it; a ``udp`` rig is connected on return)."""
+def check_sim_loop(sim_loop: str) -> str:
+    """``sim_loop`` if it is one of :data:`SIM_LOOP_CHOICES`, else ValueError naming it."""
+    if sim_loop in SIM_LOOP_CHOICES:
+        return sim_loop
+    raise ValueError(f"sim_loop must be one of {list(SIM_LOOP_CHOICES)}, got {sim_loop!r}")
+
+
+def _build_rig(world: Any, link: str, sim_loop: str, period_s: float) -> Any:
+    """The rig of ``link`` over ``world`` (the caller closes it; a ``udp`` rig is connected on return);
+    ``sim`` runs as ``sim_loop`` with commands ``period_s`` [s] behind the readings when pipelined."""
     if link == "udp":
         from flyanchor.mission.udp_rig import UdpSimRig
 
         return UdpSimRig(world)
-    from flyanchor.mission.rig import SimRig
+    if sim_loop == "lockstep":
+        from flyanchor.mission.rig import SimRig
 
-    return SimRig(world)
+        return SimRig(world)
+    from flyanchor.mission.pipelined_rig import PipelinedSimRig
+
+    return PipelinedSimRig(world, period_s, parallel=sim_loop == "pipelined")
+
+
+def _sync(rig: Any) -> None:
+    """Join a pipelined rig's physics thread, so that the world can be read (no-op for other rigs)."""
+    sync = getattr(rig, "sync", None)
+    if sync is not None:
+        sync()
 
 
 def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
@@ -83,13 +110,14 @@ def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
     raise ValueError(f"detector must be one of {list(DETECTOR_CHOICES)}, a model path or a factory, got {spec!r}")
 
 
-def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any) -> Any:
+def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig: Any) -> Any:
     if callable(spec):
         return spec(world)
     if model_path is None:
         from flyanchor.detector.oracle import OracleDetector
 
-        return OracleDetector.from_scene(world.camera, world.data, world.index)
+        # the oracle segments the state the stack's frame was rendered from (a pipelined rig's snapshot)
+        return OracleDetector.from_scene(world.camera, getattr(rig, "mirror_data", world.data), world.index)
     from flyanchor.detector.onnx_detector import YoloOnnxDetector
 
     return YoloOnnxDetector(model_path)
@@ -97,9 +125,11 @@ def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any) -> 
 
 def _settle(rig: Any, world: Any, timeout_s: float) -> dict[str, Any]:
     """After the runner's safe stop: keep time running until no drone flies (≤ ``timeout_s`` [s]); the final state."""
+    _sync(rig)
     t0 = world.t
     while any(d.mode in ("taking_off", "flying", "landing") for d in world.drones) and world.t - t0 < timeout_s:
         rig.wait(0.1)
+        _sync(rig)
     modes = [d.mode for d in world.drones]
     return {"drone_modes": modes, "all_down": all(m in ("landed", "emergency") for m in modes),
             "settle_time_s": world.t - t0}
@@ -110,7 +140,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           out_dir: str | Path | None = None, record: RecordingConfig | None = None,
                           figures: bool = True, mission_config: Any = None, world_config: Any = None,
                           progress: Callable[[str], None] | None = None,
-                          display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False) -> dict[str, Any]:
+                          display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
+                          sim_loop: str = "pipelined") -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
@@ -127,9 +158,11 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     the drones it told to land are down; the report's ``safe_state`` says whether they are.
     ``realtime``: pace the simulated clock to the wall clock (:class:`~flyanchor.mission.pacing.RealTimePacer`;
     the report's ``realtime`` gives the pacing summary, None when off); the run stays lock-step and its
-    results do not change.
+    results do not change. ``sim_loop``: how the ``sim`` link runs (:data:`SIM_LOOP_CHOICES`; the
+    report's ``sim_loop``; ``udp`` is always lock-step).
     """
     check_link(link)
+    check_sim_loop(sim_loop)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if record is not None and out_dir is None:
@@ -162,7 +195,9 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         if record is not None:
             writer = stack_cm.enter_context(FoxgloveMcapWriter(out / "recording.mcap", compression=record.compression))
             outputs["recording"] = "recording.mcap"
-        rig = _build_rig(world, link)
+        if mission_config is None:
+            mission_config = MissionConfig()
+        rig = _build_rig(world, link, sim_loop, 1.0 / mission_config.control_rate_hz)
         if hasattr(rig, "close"):
             stack_cm.callback(rig.close)  # before world.close: udp links land and release their sockets first
         truth = TruthRecorder(world)
@@ -173,9 +208,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
 
             pacer = RealTimePacer(lambda: world.t)
             rig.on_wait.append(pacer)
-        det = _build_detector(detector, model_path, world)
-        if mission_config is None:
-            mission_config = MissionConfig()
+        det = _build_detector(detector, model_path, world, rig)
         runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
         truth.runner = runner
         recorder = MissionRecorder(world, record, writer)
@@ -195,10 +228,15 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
             reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
             log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
         safe_state: dict[str, Any] = {}
+        try:
+            _sync(rig)
+        except SimulationDiverged:
+            diverged = True
         if interrupted is None and not diverged:
             safe_state = _settle(rig, world, settle_timeout_s)
         trace = recorder.finish()
-        report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link, "detector": det_name,
+        report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link,
+                                  "sim_loop": sim_loop if link == "sim" else "lockstep", "detector": det_name,
                                   "sim_time_s": world.t, "wall_time_s": 0.0, "failure": log["failure"],
                                   "phases": log["phases"]}
         if model_path is not None:

@@ -118,7 +118,7 @@ def depth_edge_mask(depth_true_m: NDArray[np.floating], hit: NDArray[np.bool_], 
     return edge
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _depth_hit_edges(raw: NDArray[np.float32], flip: bool, c: float, d: float, sky_z: NDArray[np.float32],
                      jump_m: np.float32, want_edges: bool) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_], int, int]:
     """The single-pass depth buffer ``raw`` (H, W) float32 (rows bottom-up when ``flip``) → z-depth
@@ -164,7 +164,7 @@ def _depth_hit_edges(raw: NDArray[np.float32], flip: bool, c: float, d: float, s
     return z, hit, edge, n_hit, n_edge
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _noisy_depth(z: NDArray[np.float32], hit: NDArray[np.bool_], noise: NDArray[np.float32], sigma_at_1m: np.float32,
                  min_range: np.float32, max_range: np.float32, edge: NDArray[np.bool_], edge_u: NDArray[np.float64],
                  edge_dropout_prob: float) -> NDArray[np.float32]:

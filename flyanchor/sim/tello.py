@@ -453,23 +453,42 @@ class TelloDrone:
             return self._drift_odom.copy(), self._yaw_drift
 
     def _v_odom_noisy(self) -> NDArray[np.float64]:
-        v = self._T_odom @ self._v_world
-        if self.params.vo_velocity_noise_mps > 0:
-            v = v + self._rng_report.normal(0.0, self.params.vo_velocity_noise_mps, 3)
-        return v
+        return self._with_v_noise(self._T_odom @ self._v_world)
 
     def _yaw_odom_noisy(self) -> float:
-        y = self._yaw_world + self._phi + self._yaw_drift
+        return self._with_yaw_noise(self._yaw_world + self._phi + self._yaw_drift)
+
+    def _with_v_noise(self, v_odom: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self.params.vo_velocity_noise_mps > 0:
+            return v_odom + self._rng_report.normal(0.0, self.params.vo_velocity_noise_mps, 3)
+        return v_odom
+
+    def _with_yaw_noise(self, yaw_odom: float) -> float:
         if self.params.vo_yaw_noise_rad > 0:
-            y += float(self._rng_report.normal(0.0, self.params.vo_yaw_noise_rad))
-        return float(wrap_angle(y))
+            yaw_odom += float(self._rng_report.normal(0.0, self.params.vo_yaw_noise_rad))
+        return float(wrap_angle(yaw_odom))
+
+    def odometry_clean(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """The odometry before its white noise, as of the last :meth:`step`: (p_odom (3,) [m] with its drift,
+        v_odom (3,) [m/s], yaw_odom [rad] with its drift, not wrapped), odom frame. :meth:`odometry`
+        is :meth:`odometry_noise` of it."""
+        with self.lock:
+            p_odom = self._T_odom @ self._p_world + self._u_odom + self._drift_odom
+            return p_odom, self._T_odom @ self._v_world, self._yaw_world + self._phi + self._yaw_drift
+
+    def odometry_noise(self, v_odom_clean: NDArray[np.float64], yaw_odom_clean: float) -> tuple[NDArray[np.float64], float]:
+        """(v_odom (3,) [m/s], yaw_odom [rad] wrapped): :meth:`odometry_clean`'s velocity and yaw with the
+        reported white noise, drawn from the drone's report stream (never used by :meth:`step`)."""
+        v = self._with_v_noise(v_odom_clean)
+        return v, self._with_yaw_noise(yaw_odom_clean)
 
     def odometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """The drone's visual odometry: (p_odom (3,) [m], v_odom (3,) [m/s], yaw_odom [rad]), odom frame
         (origin and heading at take-off; x forward, y left, z up), with drift and noise."""
         with self.lock:
-            p_odom = self._T_odom @ self._p_world + self._u_odom + self._drift_odom
-            return p_odom, self._v_odom_noisy(), self._yaw_odom_noisy()
+            p_odom, v_clean, yaw_clean = self.odometry_clean()
+            v, yaw = self.odometry_noise(v_clean, yaw_clean)
+            return p_odom, v, yaw
 
     def state_fields(self) -> dict[str, int | float]:
         """The Tello SDK state fields in the SDK's units.

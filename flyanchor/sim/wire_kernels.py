@@ -23,7 +23,7 @@ from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _thomas(lower: NDArray[np.float64], diag: NDArray[np.float64], upper: NDArray[np.float64],
             rhs: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve the tridiagonal system (sub-diagonal ``lower`` (M-1,), ``diag`` (M,), super-diagonal
@@ -45,7 +45,7 @@ def _thomas(lower: NDArray[np.float64], diag: NDArray[np.float64], upper: NDArra
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_chain(p: NDArray[np.float64], w: NDArray[np.float64], nu: NDArray[np.float64], mu: NDArray[np.float64],
                 mu_prev: NDArray[np.float64], rest: NDArray[np.float64], axial_stiffness_n: float, h: float) -> float:
     """One exact Newton step of the wire's unilateral distance constraints, in place.
@@ -177,7 +177,7 @@ def solve_chain(p: NDArray[np.float64], w: NDArray[np.float64], nu: NDArray[np.f
     return res
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def contact_forces(p: NDArray[np.float64], mu: NDArray[np.float64], h: float, idx: NDArray[np.int64],
                    mass: NDArray[np.float64], nu: NDArray[np.float64], rest: NDArray[np.float64], wk: NDArray[np.float64],
                    axial_stiffness_n: float, gravity_mps2: float, anchor_extra_mass_kg: float,
@@ -254,7 +254,7 @@ def contact_forces(p: NDArray[np.float64], mu: NDArray[np.float64], h: float, id
     return Nn, Ft, k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _displacement_friction(p: NDArray[np.float64], x_start: NDArray[np.float64], i: int, nx: float, ny: float,
                            nz: float, depth: float, friction_static: float, friction_dynamic: float) -> None:
     """Coulomb friction on node ``i``'s tangential displacement since ``x_start`` (contact normal
@@ -276,7 +276,7 @@ def _displacement_friction(p: NDArray[np.float64], x_start: NDArray[np.float64],
     p[i, 2] -= scale * tz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collide_box(p: NDArray[np.float64], x_start: NDArray[np.float64], center: NDArray[np.float64],
                 R_world_box: NDArray[np.float64], half_size: NDArray[np.float64], radius: NDArray[np.float64],
                 dyn: NDArray[np.bool_], friction: bool, friction_static: float, friction_dynamic: float) -> None:
@@ -339,7 +339,7 @@ def collide_box(p: NDArray[np.float64], x_start: NDArray[np.float64], center: ND
             _displacement_friction(p, x_start, i, nx, ny, nz, pen, friction_static, friction_dynamic)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collide_plane(p: NDArray[np.float64], x_start: NDArray[np.float64], normal: NDArray[np.float64], offset: float,
                   radius: NDArray[np.float64], dyn: NDArray[np.bool_], friction: bool, friction_static: float,
                   friction_dynamic: float) -> None:
@@ -362,7 +362,7 @@ def collide_plane(p: NDArray[np.float64], x_start: NDArray[np.float64], normal: 
             _displacement_friction(p, x_start, i, nx, ny, nz, pen, friction_static, friction_dynamic)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def broadphase_keep(x: NDArray[np.float64], v: NDArray[np.float64], pe1: NDArray[np.float64], pa1: NDArray[np.float64],
                     radius: NDArray[np.float64], rest: NDArray[np.float64], dt: float, centers: NDArray[np.float64],
                     radii: NDArray[np.float64], is_plane: NDArray[np.bool_], chunk: int,
@@ -477,7 +477,7 @@ def _dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> f
     return (a0 * b0 + a2 * b2) + a1 * b1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_closest_params(p0: NDArray[np.float64], p1: NDArray[np.float64], q0: NDArray[np.float64],
                            q1: NDArray[np.float64]) -> tuple[float, float]:
     """Parameters (s, t) in [0, 1] of the closest points of segments p0→p1 and q0→q1 (each (3,) [m]):
@@ -507,7 +507,7 @@ def segment_closest_params(p0: NDArray[np.float64], p1: NDArray[np.float64], q0:
     return s, t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_positions(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], h: float, gravity_mps2: float,
                       damping_factor: float, pe: NDArray[np.float64], pa: NDArray[np.float64], kinematic_anchor: bool,
                       f_ext: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -539,7 +539,7 @@ def predict_positions(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def project_capsule_contacts(p: NDArray[np.float64], idx: NDArray[np.int64], ccap: NDArray[np.int64],
                              cap_a: NDArray[np.float64], cap_ab: NDArray[np.float64], cap_ab2: NDArray[np.float64],
                              cap_R: NDArray[np.float64], radius: NDArray[np.float64], nu: NDArray[np.float64],
@@ -590,7 +590,7 @@ def project_capsule_contacts(p: NDArray[np.float64], idx: NDArray[np.int64], cca
         p[i, 2] = c2 + rr * n2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def begin_capsule_contacts(p: NDArray[np.float64], x: NDArray[np.float64], w: NDArray[np.float64], rest: NDArray[np.float64],
                            radius: NDArray[np.float64], stick_prev: NDArray[np.bool_], lifted: NDArray[np.bool_],
                            free_anchor: bool, exit_free_length_m: float, hook_exclusion_m: float, gap_m: float,
@@ -688,7 +688,7 @@ def begin_capsule_contacts(p: NDArray[np.float64], x: NDArray[np.float64], w: ND
     return cmask, nu, ccap, dyn, wk
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _interp_sorted(xv: float, xp: NDArray[np.float64], fp: NDArray[np.float64]) -> float:
     """``np.interp(xv, xp, fp)`` for increasing ``xp`` (same formula: slope · (x − xp[j]) + fp[j])."""
     n = xp.shape[0]
@@ -707,7 +707,7 @@ def _interp_sorted(xv: float, xp: NDArray[np.float64], fp: NDArray[np.float64]) 
     return slope * (xv - xp[j]) + fp[j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _wrap_angle(cosines: NDArray[np.float64]) -> float:
     """Σ arccos(cosines) [rad] for the cosines (M,) of the turns between consecutive segments, with
     numpy's ``arccos`` and pairwise ``sum`` (its SIMD arccos rounds differently from libm's ``acos``)."""
@@ -716,7 +716,7 @@ def _wrap_angle(cosines: NDArray[np.float64]) -> float:
     return theta
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def slide_capstan_runs(p: NDArray[np.float64], h: float, mu: NDArray[np.float64], w: NDArray[np.float64],
                        rest: NDArray[np.float64], cmask: NDArray[np.bool_], ccap: NDArray[np.int64],
                        sliding: NDArray[np.bool_], slid: NDArray[np.bool_], cap_a: NDArray[np.float64],
@@ -819,7 +819,7 @@ def slide_capstan_runs(p: NDArray[np.float64], h: float, mu: NDArray[np.float64]
     return moved
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def capsule_friction(p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64], anchor_extra_mass_kg: float,
                      mass: NDArray[np.float64], w: NDArray[np.float64], wk: NDArray[np.float64], nu: NDArray[np.float64],
                      rest: NDArray[np.float64], mu: NDArray[np.float64], cmask: NDArray[np.bool_], stick: NDArray[np.bool_],
@@ -910,7 +910,7 @@ def capsule_friction(p: NDArray[np.float64], h: float, f_ext: NDArray[np.float64
     return any_lift or any_slip or any_moved
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _capsule_normal(d0: float, d1: float, d2: float, dist: float, ab: NDArray[np.float64]) -> tuple[float, float, float]:
     """Outward unit normal from a capsule's axis point to a point at offset d (3 components) and
     distance ``dist`` [m]; on the axis: perpendicular to it, upward when possible (``Wire._normals``)."""
@@ -928,7 +928,7 @@ def _capsule_normal(d0: float, d1: float, d2: float, dist: float, ab: NDArray[np
     return d0 / inv, d1 / inv, d2 / inv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _apply_mean_pushes(p: NDArray[np.float64], acc: NDArray[np.float64], cnt: NDArray[np.float64]) -> None:
     """Move each node of ``p`` (N, 3) by the mean of its pushes: ``acc`` (N, 3) summed pushes [m],
     ``cnt`` (N,) how many; nodes without a push stay (in place)."""
@@ -938,7 +938,7 @@ def _apply_mean_pushes(p: NDArray[np.float64], acc: NDArray[np.float64], cnt: ND
                 p[i, j] += acc[i, j] / cnt[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collide_capsule(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64], R: float,
                     radius: NDArray[np.float64], r_max: float, seg_max: float, self_contact_margin_m: float,
                     diameter_m: float, dyn: NDArray[np.bool_], cmask: NDArray[np.bool_], wk: NDArray[np.float64],
@@ -1035,7 +1035,7 @@ def collide_capsule(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[n
     _apply_mean_pushes(p, acc, cnt)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _push_segment_pairs(p: NDArray[np.float64], wk: NDArray[np.float64], I: NDArray[np.int64], J: NDArray[np.int64],
                         thick: float) -> None:
     """Keep segments I[q] and J[q] (pairs (Q,)) at least ``thick`` [m] apart, all pairs from the same
@@ -1098,7 +1098,7 @@ def _push_segment_pairs(p: NDArray[np.float64], wk: NDArray[np.float64], I: NDAr
     _apply_mean_pushes(p, acc, cnt)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def self_contact(p: NDArray[np.float64], near_mask: NDArray[np.bool_], w: NDArray[np.float64], wk: NDArray[np.float64],
                  rest: NDArray[np.float64], cmask: NDArray[np.bool_], stick: NDArray[np.bool_], lifted: NDArray[np.bool_],
                  nu: NDArray[np.float64], ccap: NDArray[np.int64], thick: float, hook_radius_m: float, diameter_m: float,
@@ -1250,7 +1250,7 @@ def self_contact(p: NDArray[np.float64], near_mask: NDArray[np.bool_], w: NDArra
 OBSTACLE_CAPSULE, OBSTACLE_BOX, OBSTACLE_PLANE = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], mass: NDArray[np.float64],
             rest: NDArray[np.float64], radius: NDArray[np.float64], mu: NDArray[np.float64], stick_prev: NDArray[np.bool_],
             lifted_prev: NDArray[np.bool_], sliding: NDArray[np.bool_], free_anchor: bool, h: float,

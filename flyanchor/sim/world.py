@@ -49,7 +49,7 @@ from flyanchor.sim.mjcf import (  # noqa: E402
     set_helipads,
     set_pan_tilt,
 )
-from flyanchor.sim.scenario import Scenario, load_scenario  # noqa: E402
+from flyanchor.sim.scenario import Scenario, T265Spec, load_scenario  # noqa: E402
 from flyanchor.sim.tello import TelloDrone, TelloParams  # noqa: E402
 from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
 from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
@@ -365,8 +365,15 @@ class SimWorld:
             tm["sensors"] = tm.get("sensors", 0.0) + (time.perf_counter() - t0)
 
     def advance(self, duration_s: float) -> None:
-        """Advance by ``duration_s`` [s] of simulated time."""
-        n = int(round(duration_s / self.dt))
+        """Advance by ``duration_s`` [s] of simulated time (the nearest whole number of physics steps)."""
+        self.advance_steps(self.steps_in(duration_s))
+
+    def steps_in(self, duration_s: float) -> int:
+        """Physics steps [-] that :meth:`advance` takes for ``duration_s`` [s]."""
+        return int(round(duration_s / self.dt))
+
+    def advance_steps(self, n: int) -> None:
+        """Advance ``n`` physics steps."""
         for _ in range(n):
             self.step()
 
@@ -378,12 +385,7 @@ class SimWorld:
 
     def cubix_pose_t265(self) -> NDArray[np.float64]:
         """CubiX's pose ``T_world_cubix`` (4, 4) as its V-SLAM camera reports it: truth + slow drift + noise."""
-        t265 = self.scenario.sensors.t265
-        T = self.truth.T_world_cubix()
-        noise = Rotation.from_rotvec(self.rng.normal(0.0, math.radians(t265.rotation_sigma_deg), 3))
-        R = noise * Rotation.from_rotvec([0.0, 0.0, self._t265_yaw_drift]) * Rotation.from_matrix(T[:3, :3])
-        p = T[:3, 3] + self._t265_drift + self.rng.normal(0.0, t265.position_sigma_m, 3)
-        return make_transform(R, p)
+        return t265_reading(self.truth.T_world_cubix(), self._t265_drift, self._t265_yaw_drift, self.scenario.sensors.t265, self.rng)
 
     def camera_frame(self) -> RgbdFrame | None:
         """The next D455 frame if one is due at the current time, else None.
@@ -391,13 +393,28 @@ class SimWorld:
         The frame's ``T_world_camera`` is CubiX's T265 pose composed with the head's kinematics (what the
         robot itself knows), not the renderer's truth.
         """
-        if not self.camera.due(self.t):
+        return self.render_camera_frame(self.data, [w.nodes_world for w in self.wires], self.t, self.truth.T_world_cubix(),
+                                        self.cubix_pose_t265)
+
+    def render_camera_frame(self, data: mujoco.MjData, wire_nodes_world: list[NDArray[np.float64]], t_s: float,
+                            T_world_cubix_true: NDArray[np.float64],
+                            T_world_cubix_t265: Callable[[], NDArray[np.float64]]) -> RgbdFrame | None:
+        """The D455 frame due at ``t_s`` [s] (else None), rendered from the MuJoCo state ``data`` (of this
+        world's model) with the wires ``wire_nodes_world`` ((N_i, 3) [m; world] each), its
+        ``T_world_camera`` composed with the V-SLAM pose ``T_world_cubix_t265()`` (4, 4) and CubiX's true
+        pose ``T_world_cubix_true`` (4, 4) in ``data`` (the head's kinematics)."""
+        if not self.camera.due(t_s):
             return None
-        frame = self.camera.maybe_render(self.data)
-        if frame is None:
-            return None
-        T_cubix_camera = invert_transform(self.truth.T_world_cubix()) @ frame.T_world_camera
-        T_est = self.cubix_pose_t265() @ T_cubix_camera
+        hook = self.camera.scene_hook
+        if self.config.render_wires:
+            r, K = self.config.wire_render_radius_m, self.camera.intrinsics
+            self.camera.scene_hook = lambda scene: draw_wires(scene, wire_nodes_world, r, K)
+        try:
+            frame = self.camera.render(data)
+        finally:
+            self.camera.scene_hook = hook
+        T_cubix_camera = invert_transform(T_world_cubix_true) @ frame.T_world_camera
+        T_est = T_world_cubix_t265() @ T_cubix_camera
         return RgbdFrame(rgb=frame.rgb, depth_m=frame.depth_m, timestamp_s=frame.timestamp_s,
                          T_world_camera=T_est, intrinsics=frame.intrinsics)
 
@@ -490,27 +507,46 @@ class SimWorld:
 
     # -------------------------------------------------------------------------------- rendering
     def _draw_wires(self, scene: mujoco.MjvScene) -> None:
-        """Add every wire segment that can be in the D455's view to ``scene`` as a thin capsule.
+        """Draw the wires as they are now into ``scene`` (:func:`draw_wires`)."""
+        draw_wires(scene, [w.nodes_world for w in self.wires], self.config.wire_render_radius_m, self.camera.intrinsics)
 
-        A segment whose bounding sphere lies wholly outside the view frustum (behind the near plane or
-        beyond a side plane, with a 5 % wider field of view) cannot cover a pixel and is not drawn, so
-        the image is the same as with every segment drawn."""
-        r = self.config.wire_render_radius_m
-        segs = [(w.nodes_world[:-1], w.nodes_world[1:]) for w in self.wires if w.n_nodes > 1]
-        if not segs:
+
+def t265_reading(T_world_cubix_true: NDArray[np.float64], drift_m: NDArray[np.float64], yaw_drift_rad: float,
+                 spec: T265Spec, rng: np.random.Generator) -> NDArray[np.float64]:
+    """CubiX's pose (4, 4) [world] as its T265 reports it: the true pose ``T_world_cubix_true`` (4, 4) with
+    the slow drift (position ``drift_m`` (3,) [m; world], yaw ``yaw_drift_rad`` [rad]) and the white noise of
+    ``spec``, drawn from ``rng``."""
+    T = T_world_cubix_true
+    noise = Rotation.from_rotvec(rng.normal(0.0, math.radians(spec.rotation_sigma_deg), 3))
+    R = noise * Rotation.from_rotvec([0.0, 0.0, yaw_drift_rad]) * Rotation.from_matrix(T[:3, :3])
+    p = T[:3, 3] + drift_m + rng.normal(0.0, spec.position_sigma_m, 3)
+    return make_transform(R, p)
+
+
+def draw_wires(scene: mujoco.MjvScene, nodes_world: list[NDArray[np.float64]], radius_m: float,
+               intrinsics: CameraIntrinsics) -> None:
+    """Add each wire polyline of ``nodes_world`` ((N_i, 3) [m; world] each) to ``scene`` as thin capsules of
+    ``radius_m`` [m], every segment that can be in the view of the scene's camera (``intrinsics``: its
+    image).
+
+    A segment whose bounding sphere lies wholly outside the view frustum (behind the near plane or
+    beyond a side plane, with a 5 % wider field of view) cannot cover a pixel and is not drawn, so
+    the image is the same as with every segment drawn."""
+    segs = [(x[:-1], x[1:]) for x in nodes_world if len(x) > 1]
+    if not segs:
+        return
+    p0 = np.concatenate([a for a, _ in segs])
+    p1 = np.concatenate([b for _, b in segs])
+    visible = _segments_in_view(p0, p1, radius_m, scene.camera[0], intrinsics)
+    rgba = np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32)
+    zero3, zero9 = np.zeros(3), np.zeros(9)
+    for k in np.flatnonzero(visible):
+        if scene.ngeom >= scene.maxgeom:
             return
-        p0 = np.concatenate([a for a, _ in segs])
-        p1 = np.concatenate([b for _, b in segs])
-        visible = _segments_in_view(p0, p1, r, scene.camera[0], self.camera.intrinsics)
-        rgba = np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32)
-        zero3, zero9 = np.zeros(3), np.zeros(9)
-        for k in np.flatnonzero(visible):
-            if scene.ngeom >= scene.maxgeom:
-                return
-            g = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, zero3, zero3, zero9, rgba)
-            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, r, p0[k], p1[k])
-            scene.ngeom += 1
+        g = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, zero3, zero3, zero9, rgba)
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius_m, p0[k], p1[k])
+        scene.ngeom += 1
 
 
 def _segments_in_view(p0_world: NDArray[np.float64], p1_world: NDArray[np.float64], radius_m: float,

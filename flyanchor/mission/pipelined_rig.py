@@ -1,0 +1,265 @@
+"""The simulated robot with its physics one control period ahead of the stack, on a second core.
+
+:class:`PipelinedSimRig` is a :class:`~flyanchor.mission.rig.Rig` over a
+:class:`~flyanchor.sim.world.SimWorld`, lock-step in simulated time like
+:class:`~flyanchor.mission.rig.SimRig`, but pipelined as the real robot is: the stack's commands act
+one control period (``period_s``, the stack's 1/30 s) after the sensor readings they were computed
+from — as on CubiX, where a D455 frame's transfer, the detector and the Tello's Wi-Fi link take about
+that long. So while the stack works on the readings of instant t (rendering and detecting the D455
+frame, recognition, the EKFs, the PIDs), the physics can already integrate t → t + period with the
+commands it issued before t, on another thread (MuJoCo, the compiled wire and flight-controller
+kernels, the renderer and ONNX Runtime run outside Python's GIL for most of their time).
+
+Per :meth:`PipelinedSimRig.wait` of n ≥ one period of physics steps, from snapshot time s:
+
+1. the physics reaches s + period (joining the thread that integrates it);
+2. the commands the stack gave at s take effect, in the order given;
+3. the physics runs on to s + n;
+4. a :class:`~flyanchor.sim.snapshot.WorldSnapshot` of s + n is taken (every reading of the stack
+   until the next wait comes from it) and the ``on_wait`` callbacks run (truth recorders);
+5. the integration of s + n → s + n + period starts (on the thread, or at once with ``parallel`` False).
+
+Nothing the stack reads or commands depends on whether step 5 runs beside it: ``parallel`` True and
+False give the same run bit for bit (only the wall time differs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
+from flyanchor.mission.rig import robot_geometry
+from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sim.camera import RgbdFrame
+from flyanchor.sim.mjcf import set_helipads
+from flyanchor.sim.snapshot import WorldSnapshot
+from flyanchor.sim.world import SimWorld
+from flyanchor.validate import check_in_range, check_positive
+
+__all__ = ["PipelinedSimRig"]
+
+#: Flight modes in which :attr:`SnapshotDroneLink.is_flying`.
+_FLYING = ("taking_off", "flying")
+
+
+class PipelinedSimRig:
+    """:class:`~flyanchor.mission.rig.Rig` over ``world`` with commands acting ``period_s`` [s] (whole
+    physics steps) after the readings they follow, the physics integrating that period beside the
+    stack when ``parallel`` (see the module docstring). Call :meth:`close` when done."""
+
+    def __init__(self, world: SimWorld, period_s: float, parallel: bool = True, seed: int | None = None) -> None:
+        self.world = world
+        self.lookahead_steps = world.steps_in(check_positive("period_s", period_s))
+        if self.lookahead_steps < 1:
+            raise ValueError(f"period_s must be at least one physics step ({world.dt} s), got {period_s!r}")
+        self.parallel = bool(parallel)
+        #: Callbacks run after every :meth:`wait` with the physics stopped at the snapshot's instant
+        #: (truth recorders for scoring; never the stack).
+        self.on_wait: list[Callable[[], None]] = []
+        self._mirror = mujoco.MjData(world.model)
+        self._rng_t265 = np.random.default_rng([world.seed if seed is None else seed, 0x7265])
+        self._pending: list[Callable[[], None]] = []
+        self._executor = ThreadPoolExecutor(1, thread_name_prefix="flyanchor-physics") if self.parallel else None
+        self._ahead: Future[None] | None = None
+        self._world_ahead = False  # the world is at snapshot time + lookahead (the integration has been joined)
+        self.snapshot = WorldSnapshot(world, self._mirror, self._rng_t265)
+        self.camera = SnapshotRgbdSource(self)
+        self.drones = [SnapshotDroneLink(self, i) for i in range(len(world.drones))]
+        self.winches = [SnapshotWinchDrive(self, i) for i in range(len(world.winches))]
+        self.camera.start()
+        self._T_cubix_init, self._p_cubix_exit, self._p_cubix_head = robot_geometry(world)
+
+    @property
+    def mirror_data(self) -> mujoco.MjData:
+        """The MuJoCo state of the current snapshot (for simulation-only detectors that render it)."""
+        return self._mirror
+
+    # -------------------------------------------------------------------------------- time
+    @property
+    def time_s(self) -> float:
+        return self.snapshot.t_s
+
+    def command(self, action: Callable[[], None]) -> None:
+        """Queue ``action`` (a command to the world) to take effect one period after the current snapshot."""
+        self._pending.append(action)
+
+    def sync(self) -> None:
+        """Bring the world to the snapshot's instant + one period (join the integration); commands stay queued."""
+        ahead, self._ahead = self._ahead, None
+        if self._world_ahead:
+            return
+        self._world_ahead = True  # also after an error: the world is never integrated twice
+        if ahead is not None:
+            ahead.result()  # re-raises the physics thread's error (e.g. SimulationDiverged)
+        else:
+            self.world.advance_steps(self.lookahead_steps)
+
+    def wait(self, dt_s: float) -> None:
+        """Let ``dt_s`` [s] of simulated time pass (at least one period; whole physics steps)."""
+        n = self.world.steps_in(dt_s)
+        if n < self.lookahead_steps:
+            raise ValueError(f"dt_s must be at least one control period ({self.lookahead_steps} physics steps), got {dt_s!r}")
+        self.sync()
+        pending, self._pending = self._pending, []
+        for action in pending:
+            action()
+        self.world.advance_steps(n - self.lookahead_steps)
+        self.snapshot = WorldSnapshot(self.world, self._mirror, self._rng_t265)
+        self._world_ahead = False
+        for callback in self.on_wait:
+            callback()
+        if self._executor is not None:
+            self._ahead = self._executor.submit(self.world.advance_steps, self.lookahead_steps)
+        else:
+            self.sync()
+
+    def close(self) -> None:
+        """Join the physics thread (the world then stands at the snapshot + one period); idempotent."""
+        try:
+            if self._ahead is not None:
+                self.sync()
+        finally:
+            if self._executor is not None:
+                self._executor.shutdown(wait=True)
+                self._executor = None
+
+    # -------------------------------------------------------------------------------- the robot
+    def T_world_cubix(self) -> NDArray[np.float64]:
+        return self.snapshot.T_world_cubix_t265()
+
+    def point_head(self, pan_rad: float, tilt_rad: float) -> None:
+        self.command(lambda: self.world.set_pan_tilt(pan_rad, tilt_rad))
+
+    def p_cubix_head(self) -> NDArray[np.float64]:
+        return self._p_cubix_head.copy()
+
+    def set_helipads(self, unfolded: bool) -> None:
+        self.command(lambda: set_helipads(self.world.data, self.world.index, unfolded))
+
+    def T_cubix_init(self, i: int) -> NDArray[np.float64]:
+        return self._T_cubix_init[i].copy()
+
+    def p_cubix_exit(self, i: int) -> NDArray[np.float64]:
+        return self._p_cubix_exit[i].copy()
+
+    def safe_stop(self) -> None:
+        """Leave the world safe at once (after joining the integration): drones land, winches hold."""
+        self.sync()
+        self.world.safe_stop()
+
+
+class SnapshotRgbdSource:
+    """:class:`~flyanchor.hardware.protocols.RgbdSource`: the D455 frame due at the rig's snapshot instant."""
+
+    def __init__(self, rig: PipelinedSimRig) -> None:
+        self._rig = rig
+        self._running = False
+
+    def start(self) -> None:
+        """Start delivering frames."""
+        self._running = True
+
+    def stop(self) -> None:
+        """Stop delivering frames (``read()`` returns None)."""
+        self._running = False
+
+    def read(self) -> RgbdFrame | None:
+        """The frame due at the snapshot's instant (once), or None."""
+        return self._rig.snapshot.camera_frame() if self._running else None
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """Pinhole intrinsics [px] of the rendered (aligned) images."""
+        return self._rig.world.camera.intrinsics
+
+    @property
+    def depth_scale_m(self) -> float | None:
+        """None: simulated depth is float metres, not raw units."""
+        return None
+
+
+class SnapshotDroneLink:
+    """:class:`~flyanchor.hardware.protocols.DroneLink` for drone ``index``: readings from the rig's
+    snapshot, commands queued on the rig. ``min_battery_pct`` [%]: take-off is refused below it."""
+
+    def __init__(self, rig: PipelinedSimRig, index: int, *, min_battery_pct: float = 20.0) -> None:
+        if not 0 <= index < len(rig.world.drones):
+            raise ValueError(f"index must lie in 0..{len(rig.world.drones) - 1} (drones of the world), got {index!r}")
+        self._rig = rig
+        self.index = int(index)
+        self.name = f"sim{index}"
+        self.min_battery_pct = check_in_range("min_battery_pct", min_battery_pct, 0.0, 100.0)
+
+    def connect(self) -> None:
+        """Nothing to reach in the simulator."""
+
+    def battery_pct(self) -> float:
+        """Battery charge [%] at the snapshot."""
+        return self._rig.snapshot.drones[self.index].battery_pct
+
+    def takeoff(self) -> None:
+        """Queue the take-off; :class:`TakeoffRefused` (nothing queued) below ``min_battery_pct`` or when
+        the drone is not landed."""
+        d = self._rig.snapshot.drones[self.index]
+        if d.battery_pct < self.min_battery_pct:
+            raise TakeoffRefused(f"{self.name}: battery {d.battery_pct:.0f} % is below the configured minimum {self.min_battery_pct:g} %")
+        if d.mode != "landed":
+            raise TakeoffRefused(f"{self.name}: the simulated drone refused take-off (mode {d.mode})")
+        self._rig.command(lambda: self._rig.world.takeoff(self.index))
+
+    def land(self) -> None:
+        """Queue a landing where it is (no-op when not flying)."""
+        self._rig.command(lambda: self._rig.world.land(self.index))
+
+    def emergency(self) -> None:
+        """Queue motors off."""
+        self._rig.command(lambda: self._rig.world.drones[self.index].emergency())
+
+    def send_rc(self, a: int, b: int, c: int, d: int) -> None:
+        """Queue a Tello rc (a right, b forward, c up, d clockwise yaw; integers -100..100, checked now)."""
+        rc = check_rc(a, b, c, d)
+        self._rig.command(lambda: self._rig.world.rc(self.index, *rc))
+
+    def odometry(self) -> OdomReading:
+        """The drone's VO at the snapshot, in its odom frame, with fresh white noise."""
+        p, v, yaw = self._rig.snapshot.odometry(self.index)
+        return OdomReading(p, np.asarray(v, dtype=np.float64), float(yaw))
+
+    @property
+    def is_flying(self) -> bool:
+        """True while taking off or flying at the snapshot."""
+        return self._rig.snapshot.drones[self.index].mode in _FLYING
+
+    def close(self) -> None:
+        """Queue a landing if flying."""
+        if self.is_flying:
+            self.land()
+
+
+class SnapshotWinchDrive:
+    """:class:`~flyanchor.hardware.protocols.WinchDrive` for winch ``index``: the reading of the rig's
+    snapshot, commands queued on the rig."""
+
+    def __init__(self, rig: PipelinedSimRig, index: int) -> None:
+        if not 0 <= index < len(rig.world.winches):
+            raise ValueError(f"index must lie in 0..{len(rig.world.winches) - 1} (winches of the world), got {index!r}")
+        self._rig = rig
+        self.index = int(index)
+
+    def command_length(self, target_m: float, speed_mps: float) -> None:
+        """Queue: go to paid-out length ``target_m`` [m] at ≤ ``speed_mps`` [m/s]."""
+        self._rig.command(lambda: self._rig.world.winch_command(self.index, target_m, speed_mps))
+
+    def hold(self) -> None:
+        """Queue: hold the length."""
+        self._rig.command(lambda: self._rig.world.winch_hold(self.index))
+
+    def read(self) -> WinchState:
+        """(paid_out_m [m], tension_n [N]) at the snapshot."""
+        r = self._rig.snapshot.winches[self.index]
+        return WinchState(float(r.paid_out_m), float(r.tension_n))
