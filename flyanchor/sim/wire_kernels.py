@@ -707,7 +707,7 @@ def _interp_sorted(xv: float, xp: NDArray[np.float64], fp: NDArray[np.float64]) 
     return slope * (xv - xp[j]) + fp[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)  # its objmode block needs the GIL
 def _wrap_angle(cosines: NDArray[np.float64]) -> float:
     """Σ arccos(cosines) [rad] for the cosines (M,) of the turns between consecutive segments, with
     numpy's ``arccos`` and pairwise ``sum`` (its SIMD arccos rounds differently from libm's ``acos``)."""
