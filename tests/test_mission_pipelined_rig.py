@@ -1,0 +1,90 @@
+"""The pipelined simulated loop: commands one control period late, the physics beside the stack, and the
+same run bit for bit whether the physics runs on its own thread or not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flyanchor.mission.pipelined_rig import PipelinedSimRig
+from flyanchor.sim.world import SimWorld
+
+PERIOD_S = 1.0 / 30.0
+
+
+def _fly(parallel: bool, seconds: float = 1.5) -> dict[str, list]:
+    """Four drones take off and are steered from their own odometry; every reading the stack gets and
+    the world's final truth."""
+    world = SimWorld("four_frames", seed=3)
+    rig = PipelinedSimRig(world, PERIOD_S, parallel=parallel)
+    log: dict[str, list] = {"odom": [], "winch": [], "pose": [], "rgb": [], "depth": [], "qpos": [], "wires": []}
+    try:
+        rig.set_helipads(True)
+        for w in rig.winches:
+            w.command_length(2.0, 0.242)
+        rig.wait(0.5)
+        for d in rig.drones:
+            d.takeoff()
+        for _ in range(int(seconds / PERIOD_S)):
+            rig.wait(PERIOD_S)
+            frame = rig.camera.read()
+            if frame is not None:
+                log["rgb"].append(frame.rgb.copy())
+                log["depth"].append(frame.depth_m.copy())
+            log["pose"].append(rig.T_world_cubix())
+            for i, d in enumerate(rig.drones):
+                o = d.odometry()
+                log["odom"].append(np.concatenate([o.p_odom, o.v_odom, [o.yaw_odom]]))
+                if d.is_flying:
+                    d.send_rc(int(np.clip(-40 * o.v_odom[1], -100, 100)), 20 if i % 2 else -20, 10, 0)
+            log["winch"].append([(w.read().paid_out_m, w.read().tension_n) for w in rig.winches])
+        rig.close()
+        log["qpos"].append(world.data.qpos.copy())
+        log["wires"] += [w.nodes_world for w in world.wires]
+    finally:
+        rig.close()
+        world.close()
+    return log
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, dict[str, list]]:
+    return {"parallel": _fly(True), "serial": _fly(False), "parallel again": _fly(True)}
+
+
+@pytest.mark.parametrize("other", ["serial", "parallel again"])
+def test_the_physics_beside_the_stack_gives_the_same_run_bit_for_bit(runs: dict, other: str) -> None:
+    a, b = runs["parallel"], runs[other]
+    assert len(a["rgb"]) >= 40  # every 30 Hz frame was taken
+    for key in a:
+        assert len(a[key]) == len(b[key]), key
+        for x, y in zip(a[key], b[key]):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=key)
+
+
+def test_commands_act_one_control_period_after_the_readings() -> None:
+    """A take-off given at snapshot time s is queued (the readings still say landed) and takes effect at
+    s + one period, where the next snapshot sees it; the physics then runs one period ahead."""
+    world = SimWorld("cliff", seed=0)
+    rig = PipelinedSimRig(world, PERIOD_S, parallel=True)
+    try:
+        rig.set_helipads(True)
+        rig.wait(1.0)
+        link = rig.drones[0]
+        assert not link.is_flying
+        link.takeoff()
+        assert not link.is_flying  # queued, not applied
+        rig.wait(PERIOD_S)  # the take-off took effect at the start of this period
+        assert link.is_flying
+        t_cmd = rig.time_s
+        with pytest.raises(ValueError, match="at least one control period"):
+            rig.wait(0.5 * PERIOD_S)
+        z0 = link.odometry().p_odom[2]
+        rig.wait(0.5)
+        assert link.odometry().p_odom[2] > z0 + 0.1  # it climbs
+        assert rig.time_s == pytest.approx(t_cmd + 0.5, abs=world.dt)
+        rig.sync()
+        assert world.t == pytest.approx(rig.time_s + rig.lookahead_steps * world.dt, abs=1e-9)  # the physics is one period ahead
+    finally:
+        rig.close()
+        world.close()
