@@ -54,109 +54,162 @@ def control_tick_benchmark(n_ticks: int = 3000, seed: int = 0, config: StackConf
 #: Phases of :meth:`flyanchor.sim.world.SimWorld.step` reported by :func:`sim_benchmark`.
 SIM_STEP_PHASES: tuple[str, ...] = ("drones", "coupling", "mujoco", "wires", "sensors")
 
+#: The loops :func:`sim_benchmark` times: the mission's pipelined loop (physics on a second thread) and
+#: the same loop with everything on one thread, one part after another.
+SIM_LOOPS: tuple[str, ...] = ("pipelined", "serial")
 
-def _timed_sim_run(world: Any, sim_s: float, detector: Any | None) -> dict[str, float]:
-    """Step ``world`` for ``sim_s`` [s] of simulated time, taking every due D455 frame (and, with a
-    ``detector``, running it on every frame's RGB image). Returns the wall time [s] of the whole run
-    (``wall``), of each :data:`SIM_STEP_PHASES` phase, of rendering (``render``: ``camera_frame``)
-    and of the detector (``detector``), and the number of frames (``frames``)."""
-    timing: dict[str, float] = {}
-    world.step_timing = timing
-    render = det = 0.0
-    frames = 0
-    n = int(round(sim_s / world.dt))
-    t0 = time.perf_counter()
+
+def _flying_world(scenario: str, seed: int) -> Any:
+    """``scenario``'s world with every drone just taken off and every winch paying out to 3 m."""
+    from flyanchor.sim.world import SimWorld
+
+    world = SimWorld(scenario, seed)
+    world.set_helipads(True)
+    for i in range(len(world.drones)):
+        world.winch_command(i, 3.0)
+    world.advance(1.0)
+    for i in range(len(world.drones)):
+        world.takeoff(i)
+    return world
+
+
+def _timed_loop(scenario: str, seed: int, sim_s: float, detector: Any | None, parallel: bool,
+                period_s: float) -> dict[str, float]:
+    """The mission's loop for ``sim_s`` [s]: every ``period_s`` [s] the rig waits (the physics), the due
+    D455 frame is read (rendered) and, with a ``detector``, detected; every drone gets an rc. Returns the
+    wall time [s] of the whole loop (``wall``), of each :data:`SIM_STEP_PHASES` phase (in the physics,
+    wherever it ran), of the stack's waits for the physics (``wait``: the whole physics when serial),
+    of the reads (``render``) and of the detector (``detector``), and the number of frames."""
+    from flyanchor.mission.pipelined_rig import PipelinedSimRig
+
+    world = _flying_world(scenario, seed)
+    rig = PipelinedSimRig(world, period_s, parallel=parallel)
     try:
+        first = None
+        while first is None:  # warm up: the renderer, the detector's session and thread pool
+            rig.wait(period_s)
+            first = rig.camera.read()
+        if detector is not None:
+            detector.detect(first.rgb)
+        rig.sync()
+        timing: dict[str, float] = {}
+        world.step_timing = timing
+        wait = render = det = 0.0
+        frames = 0
+        n = max(1, int(round(sim_s / period_s)))
+        t0 = time.perf_counter()
         for _ in range(n):
-            world.step()
             t1 = time.perf_counter()
-            frame = world.camera_frame()
+            rig.wait(period_s)
             t2 = time.perf_counter()
-            render += t2 - t1
+            frame = rig.camera.read()
+            t3 = time.perf_counter()
             if frame is not None:
                 frames += 1
                 if detector is not None:
                     detector.detect(frame.rgb)
-                    det += time.perf_counter() - t2
+                    det += time.perf_counter() - t3
+            for link in rig.drones:
+                link.send_rc(0, 0, 0, 0)
+            wait += t2 - t1
+            render += t3 - t2
+        rig.sync()
         wall = time.perf_counter() - t0
-    finally:
         world.step_timing = None
+        sim = n * rig.lookahead_steps * world.dt
+    finally:
+        rig.close()
+        world.close()
     out = {k: timing.get(k, 0.0) for k in SIM_STEP_PHASES}
-    out.update(wall=wall, render=render, detector=det, frames=float(frames))
+    out.update(wall=wall, sim=sim, wait=wait, render=render, detector=det, frames=float(frames))
     return out
 
 
 def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3.0, detector: bool = True,
-                  model_path: str | Path | None = None, render_frames: int = 20) -> dict[str, float]:
-    """Simulator speed: four anchors flying on their wires, the D455 rendering at its configured rate.
+                  model_path: str | Path | None = None, render_frames: int = 20, repeats: int = 3,
+                  period_s: float = 1.0 / 30.0) -> dict[str, float]:
+    """Simulator speed: four anchors flying on their wires, the D455 rendering every frame at its rate.
 
-    Two runs from the same start (drones just taken off, winches paying out), ``sim_s`` [s] each:
+    The loop is the mission's (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`, control
+    period ``period_s`` [s]): each period the physics advances while the due frame is rendered and, with
+    ``detector``, the shipped YOLO ONNX model (``model_path``, default
+    :func:`~flyanchor.detector.onnx_detector.default_model_path`) runs on it, pre- and post-processing
+    included. Each figure is the median over ``repeats`` runs of ``sim_s`` [s] each from the same start
+    (drones just taken off, winches paying out):
 
-    * ``sim_real_time_factor``: simulated seconds per wall second of physics + Tello controllers +
-      wires + winches + RGB-D rendering;
-    * ``sim_real_time_factor_yolo`` (``detector``): the same with the shipped YOLO ONNX detector
-      (``model_path``, default :func:`~flyanchor.detector.onnx_detector.default_model_path`) run on
-      every rendered frame, as the mission does (pre- and post-processing included).
-
-    Breakdown of the detector run, ``sim_ms_per_sim_s_<phase>``: wall milliseconds per simulated
-    second spent in the Tello controllers (``drones``), the drone–wire force coupling (``coupling``),
-    ``mj_step`` (``mujoco``), wires + winches (``wires``), the T265 model (``sensors``), rendering
-    (``render``: ``SimWorld.camera_frame``), the detector (``detector``) and everything else
-    (``rest``: loop overhead). ``sim_camera_rate_hz``: frames per simulated second;
-    ``render_ms_median``: one 848×480 RGB-D frame (median of ``render_frames``, separate measurement);
-    ``sim_detector_ms_per_frame``:
-    the detector's mean wall time per frame in the loop.
+    * ``sim_real_time_factor_yolo``: simulated seconds per wall second of that loop, the physics on a
+      second thread (``pipelined``); ``sim_real_time_factor``: the same without the detector;
+    * ``sim_real_time_factor_yolo_serial``: the same loop with everything on one thread, one part after
+      another (the detector on one intra-op thread), and ``sim_speedup_vs_serial``, the ratio of the
+      two from the same runs (the machine's own speed cancels out);
+    * ``sim_ms_per_sim_s_<part>``: wall milliseconds per simulated second of the serial run spent in
+      the Tello controllers (``drones``), the drone–wire force coupling (``coupling``), ``mj_step``
+      (``mujoco``), wires + winches (``wires``), the T265 model (``sensors``), rendering (``render``),
+      the detector (``detector``) and the rest (``rest``: snapshots, loop); ``sim_pipelined_ms_per_sim_s_<part>``:
+      the pipelined run's stack thread: waiting for the physics (``wait``), rendering, the detector;
+    * ``sim_camera_rate_hz``: frames per simulated second; ``render_ms_median``: one 848×480 RGB-D
+      frame (median of ``render_frames``, separate measurement); ``sim_detector_ms_per_frame``: the
+      detector's mean wall time per frame in the pipelined loop.
     """
     from flyanchor.sim.camera import measure_render_ms
-    from flyanchor.sim.world import SimWorld
 
     check_positive("sim_s", sim_s)
     check_int_at_least("render_frames", render_frames, 1)
-    det = None
+    check_int_at_least("repeats", repeats, 1)
+    dets: dict[str, Any] = {"pipelined": None, "serial": None}
     if detector:
-        from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
+        from flyanchor.detector.onnx_detector import YoloOnnxConfig, YoloOnnxDetector, default_model_path
 
-        det = YoloOnnxDetector(Path(model_path) if model_path is not None else default_model_path())
-    runs: dict[str, dict[str, float]] = {}
-    for key, d in (("plain", None), ("yolo", det)):
-        if key == "yolo" and d is None:
-            continue
-        world = SimWorld(scenario, seed)
-        try:
-            world.set_helipads(True)
-            for i in range(len(world.drones)):
-                world.winch_command(i, 3.0)
-            world.advance(1.0)
-            for i in range(len(world.drones)):
-                world.takeoff(i)
-            if d is not None:
-                first = None
-                while first is None:  # warm the detector up on this scene (session, thread pool)
-                    world.step()
-                    first = world.camera_frame()
-                d.detect(first.rgb)
-            runs[key] = _timed_sim_run(world, sim_s, d)
-        finally:
-            world.close()
+        path = Path(model_path) if model_path is not None else default_model_path()
+        dets = {"pipelined": YoloOnnxDetector(path), "serial": YoloOnnxDetector(path, config=YoloOnnxConfig(num_threads=1))}
+    runs: dict[str, list[dict[str, float]]] = {"plain": [], "pipelined": [], "serial": []}
+    for _ in range(repeats):
+        runs["plain"].append(_timed_loop(scenario, seed, sim_s, None, True, period_s))
+        if detector:
+            for loop in SIM_LOOPS:
+                runs[loop].append(_timed_loop(scenario, seed, sim_s, dets[loop], loop == "pipelined", period_s))
     render = measure_render_ms(scenario=scenario, seed=seed, frames=render_frames)
+
+    def rtf(r: dict[str, float]) -> float:
+        return r["sim"] / r["wall"]
+
     plain = runs["plain"]
-    out: dict[str, float] = {"sim_real_time_factor": sim_s / plain["wall"], "sim_camera_rate_hz": plain["frames"] / sim_s,
+    out: dict[str, float] = {"sim_real_time_factor": float(np.median([rtf(r) for r in plain])),
+                             "sim_camera_rate_hz": plain[0]["frames"] / plain[0]["sim"],
                              "render_ms_median": float(render.get("rgbd_ms_median", render.get("rgbd_ms", float("nan"))))}
-    if "yolo" in runs:
-        r = runs["yolo"]
-        out["sim_real_time_factor_yolo"] = sim_s / r["wall"]
-        out["sim_detector_ms_per_frame"] = 1e3 * r["detector"] / max(r["frames"], 1.0)
+    if detector:
+        pipe, ser = runs["pipelined"], runs["serial"]
+        out["sim_real_time_factor_yolo"] = float(np.median([rtf(r) for r in pipe]))
+        out["sim_real_time_factor_yolo_serial"] = float(np.median([rtf(r) for r in ser]))
+        out["sim_speedup_vs_serial"] = float(np.median([rtf(a) / rtf(b) for a, b in zip(pipe, ser)]))
+        out["sim_detector_ms_per_frame"] = float(np.median([1e3 * r["detector"] / max(r["frames"], 1.0) for r in pipe]))
+        for k in ("wait", "render", "detector"):
+            out[f"sim_pipelined_ms_per_sim_s_{k}"] = float(np.median([1e3 * r[k] / r["sim"] for r in pipe]))
+        ref = ser
     else:
-        r = plain
+        ref = plain
+    r = sorted(ref, key=lambda x: x["wall"] / x["sim"])[len(ref) // 2]  # the median run
     parts = (*SIM_STEP_PHASES, "render", "detector")
     for k in parts:
-        out[f"sim_ms_per_sim_s_{k}"] = 1e3 * r[k] / sim_s
-    out["sim_ms_per_sim_s_rest"] = 1e3 * (r["wall"] - sum(r[k] for k in parts)) / sim_s
+        out[f"sim_ms_per_sim_s_{k}"] = 1e3 * r[k] / r["sim"]
+    out["sim_ms_per_sim_s_rest"] = 1e3 * (r["wall"] - sum(r[k] for k in parts)) / r["sim"]
     return out
 
 
-def run_benchmarks(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
-    """All benchmark keys of the stack, plus the machine they were measured on."""
+def mission_benchmark(scenario: str = "cliff", seed: int = 0) -> dict[str, float]:
+    """A whole simulated mission with its defaults (the shipped YOLO, the pipelined loop, no outputs):
+    ``mission_wall_per_sim_s`` wall seconds per simulated second, ``mission_sim_time_s`` [s] and
+    ``mission_success`` (1 or 0)."""
+    from flyanchor.mission.simrun import run_simulated_mission
+
+    report = run_simulated_mission(scenario, seed, figures=False)
+    return {"mission_wall_per_sim_s": report["wall_time_s"] / report["sim_time_s"],
+            "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"]))}
+
+
+def run_benchmarks(repeats: int = 30, seed: int = 0, mission: bool = True) -> dict[str, Any]:
+    """All benchmark keys of the stack, plus the machine they were measured on (``mission``: also
+    :func:`mission_benchmark`, a whole cliff mission)."""
     from flyanchor.bench_perception import run_perception_benchmark
 
     out: dict[str, Any] = {"machine": platform.machine(), "python": platform.python_version(), "numpy": np.__version__}
@@ -166,4 +219,6 @@ def run_benchmarks(repeats: int = 30, seed: int = 0) -> dict[str, Any]:
     from flyanchor.detector.onnx_detector import detector_benchmark
 
     out.update(detector_benchmark())
+    if mission:
+        out.update(mission_benchmark())
     return out

@@ -119,7 +119,7 @@ def cmd_demo_eval(args: argparse.Namespace, console: Console) -> int:
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.bench import run_benchmarks
 
-    results = run_benchmarks(repeats=args.repeats, seed=args.seed)
+    results = run_benchmarks(repeats=args.repeats, seed=args.seed, mission=not args.no_mission)
     _write_json(Path(args.out), results)
     table = Table(title="flyanchor bench")
     table.add_column("key")
@@ -175,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="out/bench.json")
     b.add_argument("--repeats", type=int, default=30)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--no-mission", action="store_true", help="skip the whole cliff mission (mission_wall_per_sim_s; minutes)")
     b.set_defaults(func=cmd_bench)
     c = sub.add_parser("config-dump", help="print the default stack config (or with --mission the mission config) as documented YAML")
     c.add_argument("--out", default=None)

@@ -9,26 +9,31 @@ import pytest
 from flyanchor.bench import SIM_STEP_PHASES, sim_benchmark
 
 
-def test_sim_benchmark_reports_both_factors_and_a_breakdown() -> None:
-    out = sim_benchmark(sim_s=0.1, render_frames=1)
-    for key in ("sim_real_time_factor", "sim_real_time_factor_yolo", "render_ms_median", "sim_detector_ms_per_frame"):
+def test_sim_benchmark_reports_both_loops_and_a_breakdown() -> None:
+    out = sim_benchmark(sim_s=0.1, render_frames=1, repeats=1)
+    for key in ("sim_real_time_factor", "sim_real_time_factor_yolo", "sim_real_time_factor_yolo_serial",
+                "sim_speedup_vs_serial", "render_ms_median", "sim_detector_ms_per_frame"):
         assert math.isfinite(out[key]) and out[key] > 0.0, key
     assert out["sim_camera_rate_hz"] == pytest.approx(30.0, abs=10.0)  # 3 frames in 0.1 s at 30 Hz
     parts = [f"sim_ms_per_sim_s_{k}" for k in (*SIM_STEP_PHASES, "render", "detector")]
     assert all(out[k] >= 0.0 for k in parts)
     assert out["sim_ms_per_sim_s_wires"] > 0.0 and out["sim_ms_per_sim_s_detector"] > 0.0
-    # the parts and the rest add up to the detector run's wall time
+    # the serial run's parts and the rest add up to its wall time
     total = sum(out[k] for k in parts) + out["sim_ms_per_sim_s_rest"]
-    assert total == pytest.approx(1e3 / out["sim_real_time_factor_yolo"], rel=1e-9)
+    assert total == pytest.approx(1e3 / out["sim_real_time_factor_yolo_serial"], rel=1e-9)
+    assert out["sim_speedup_vs_serial"] == pytest.approx(out["sim_real_time_factor_yolo"] / out["sim_real_time_factor_yolo_serial"])
+    assert all(out[f"sim_pipelined_ms_per_sim_s_{k}"] >= 0.0 for k in ("wait", "render", "detector"))
 
 
 def test_sim_benchmark_without_detector_and_validation() -> None:
-    out = sim_benchmark(sim_s=0.05, detector=False, render_frames=1)
+    out = sim_benchmark(sim_s=0.05, detector=False, render_frames=1, repeats=1)
     assert "sim_real_time_factor_yolo" not in out and out["sim_ms_per_sim_s_detector"] == 0.0
     with pytest.raises(ValueError, match="sim_s"):
         sim_benchmark(sim_s=0.0)
     with pytest.raises(ValueError, match="render_frames"):
         sim_benchmark(render_frames=0)
+    with pytest.raises(ValueError, match="repeats"):
+        sim_benchmark(repeats=0)
 
 
 def test_compiled_depth_post_processing_equals_the_numpy_reference() -> None:
