@@ -207,6 +207,18 @@ class Box:
             raise ValueError(f"half_size_m must be > 0 on every axis, got {h}")
         object.__setattr__(self, "half_size_m", h)
 
+    @classmethod
+    def of_rigid_body(cls, center_world: NDArray[np.float64], R_world_box: NDArray[np.float64],
+                      half_size_m: NDArray[np.float64]) -> "Box":
+        """A box of a rigid body's geom, taken as it is (no check): ``center_world`` (3,) [m; world],
+        ``R_world_box`` (3, 3) a rotation from MuJoCo's kinematics, ``half_size_m`` (3,) > 0 [m] of a box
+        already built once with the checks (a body's box every physics step)."""
+        box = object.__new__(cls)
+        object.__setattr__(box, "center_world", np.asarray(center_world, dtype=np.float64))
+        object.__setattr__(box, "R_world_box", np.asarray(R_world_box, dtype=np.float64))
+        object.__setattr__(box, "half_size_m", np.asarray(half_size_m, dtype=np.float64))
+        return box
+
 
 @dataclass(frozen=True)
 class Plane:

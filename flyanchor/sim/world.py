@@ -204,7 +204,7 @@ class SimWorld:
                        for b in self.index.drone_body_ids]
         mujoco.mj_forward(self.model, self.data)
         self.obstacles = _obstacles_from_model(self.model, self.data)
-        self._cubix_half = self.model.geom_size[self.index.cubix_geom_id][:3].copy()
+        self._cubix_half = Box(np.zeros(3), np.eye(3), self.model.geom_size[self.index.cubix_geom_id][:3].copy()).half_size_m
         self.exit_names = self._assign_exits()
         self.winches: list[Winch] = []
         self.wires: list[Wire] = []
@@ -338,8 +338,8 @@ class SimWorld:
         if self._step_count % self.config.wire_every == 0:
             h = self.dt * self.config.wire_every
             # CubiX moves (it climbs on its wires): its box is refreshed as a wire obstacle every wire step.
-            cubix = Box(d.geom_xpos[self.index.cubix_geom_id].copy(), d.geom_xmat[self.index.cubix_geom_id].reshape(3, 3).copy(),
-                        self._cubix_half)
+            cubix = Box.of_rigid_body(d.geom_xpos[self.index.cubix_geom_id].copy(),
+                                      d.geom_xmat[self.index.cubix_geom_id].reshape(3, 3).copy(), self._cubix_half)
             for wire in self.wires:
                 wire.obstacles = [*self.obstacles, cubix]
             state_finite = bool(np.all(np.isfinite(d.qpos)))
