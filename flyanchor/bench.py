@@ -196,13 +196,13 @@ def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3
     return out
 
 
-def mission_benchmark(scenario: str = "cliff", seed: int = 0) -> dict[str, float]:
-    """A whole simulated mission with its defaults (the shipped YOLO, the pipelined loop, no outputs):
-    ``mission_wall_per_sim_s`` wall seconds per simulated second, ``mission_sim_time_s`` [s] and
-    ``mission_success`` (1 or 0)."""
+def mission_benchmark(scenario: str = "cliff", seed: int = 0, sim_loop: str = "lockstep") -> dict[str, float]:
+    """A whole simulated mission with its defaults (the shipped YOLO, no outputs) in ``sim_loop``
+    (:data:`flyanchor.mission.simrun.SIM_LOOP_CHOICES`): ``mission_wall_per_sim_s`` wall seconds per
+    simulated second, ``mission_sim_time_s`` [s] and ``mission_success`` (1 or 0)."""
     from flyanchor.mission.simrun import run_simulated_mission
 
-    report = run_simulated_mission(scenario, seed, figures=False)
+    report = run_simulated_mission(scenario, seed, figures=False, sim_loop=sim_loop)
     return {"mission_wall_per_sim_s": report["wall_time_s"] / report["sim_time_s"],
             "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"]))}
 

@@ -47,6 +47,8 @@ class YoloOnnxConfig(BaseModel):
     max_detections: int = Field(100, ge=1, le=10000, description="detections kept per image after NMS")
     max_candidates: int = Field(3000, ge=1, le=100000, description="highest-scoring boxes entering NMS")
     num_threads: int | None = Field(None, ge=1, le=256, description="onnxruntime intra-op threads (None: its default)")
+    spin_wait: bool = Field(True, description="onnxruntime's intra-op threads spin between operators (its default; "
+                                              "off, they sleep and leave the cores to the other threads of the process)")
 
 
 @dataclass(frozen=True)
@@ -282,6 +284,8 @@ class YoloOnnxDetector:
         opts = ort.SessionOptions()
         if self.config.num_threads is not None:
             opts.intra_op_num_threads = self.config.num_threads
+        if not self.config.spin_wait:
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3
         try:
             self.session = ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])

@@ -145,11 +145,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
                    help="drone link: 'sim' in-process lock-step (deterministic); 'udp' every drone through DJITelloPy and "
                         "the Tello SDK emulator on loopback (127.0.0.2, 127.0.0.3, ...; simulated time, not bit-deterministic)")
-    p.add_argument("--sim-loop", choices=SIM_LOOP_CHOICES, default="pipelined",
-                   help="with --link sim: 'pipelined' (default) the stack's commands act one control period after the "
-                        "readings they follow, as on the robot, and the physics of that period runs on a second core beside "
-                        "the stack; 'pipelined-serial' the same run on one thread (identical results, slower); 'lockstep' "
-                        "commands act at once and the physics waits for the stack")
+    p.add_argument("--sim-loop", choices=SIM_LOOP_CHOICES, default="lockstep",
+                   help="with --link sim: 'lockstep' (default) commands act at once and the physics waits for the stack; "
+                        "'pipelined' the stack's commands act one control period after the readings they follow, as on the "
+                        "robot, and the physics of that period runs on a second core beside the stack (faster; its outcomes "
+                        "are not yet evaluated over many seeds); 'pipelined-serial' the same run on one thread (identical results)")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
     p.add_argument("--mission", default=None, help="mission config YAML (phase timeouts, tensions, scan aims; "

@@ -38,13 +38,13 @@ DetectorSpec = Union[str, Path, Callable[[Any], Any]]
 #: Drone links a simulated mission can run over.
 LINK_CHOICES: tuple[str, ...] = ("sim", "udp")
 
-#: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``pipelined``: the
-#: stack's commands act one control period after the readings they follow and the physics of that
-#: period runs on a second thread beside the stack (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`);
-#: ``pipelined-serial``: the same run with everything on one thread, one part after another (same
-#: results bit for bit); ``lockstep``: commands act at once, the physics waits for the stack
-#: (:class:`~flyanchor.mission.rig.SimRig`).
-SIM_LOOP_CHOICES: tuple[str, ...] = ("pipelined", "pipelined-serial", "lockstep")
+#: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``lockstep``
+#: (default): commands act at once, the physics waits for the stack (:class:`~flyanchor.mission.rig.SimRig`);
+#: ``pipelined``: the stack's commands act one control period after the readings they follow and the
+#: physics of that period runs on a second thread beside the stack
+#: (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`); ``pipelined-serial``: the same run with
+#: everything on one thread, one part after another (same results bit for bit).
+SIM_LOOP_CHOICES: tuple[str, ...] = ("lockstep", "pipelined", "pipelined-serial")
 
 
 class LinkNotAvailable(ValueError):
@@ -141,7 +141,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           figures: bool = True, mission_config: Any = None, world_config: Any = None,
                           progress: Callable[[str], None] | None = None,
                           display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
-                          sim_loop: str = "pipelined") -> dict[str, Any]:
+                          sim_loop: str = "lockstep") -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
