@@ -196,6 +196,95 @@ def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3
     return out
 
 
+def stack_frame_benchmark(scenario: str = "four_frames", seed: int = 0, repeats: int = 30,
+                          model_path: str | Path | None = None) -> dict[str, float]:
+    """The stack's work on one D455 frame of ``scenario`` with its front drones hovering in view (the
+    mission's tying view): the shipped YOLO (``model_path``), recognition of every bar / branch box, the
+    anchor boxes with the recognised bars masked out (every box's nearest clusters), then every anchor's
+    control tick (EKF predict + update with its nearest candidate and its odometry, waypoint sequencer,
+    PID), as :meth:`flyanchor.mission.runner.MissionRunner._tick` does.
+
+    Returns ``stack_ms_per_frame_median`` / ``_p90`` [ms] over ``repeats`` runs on the same frame, the
+    medians of its parts (``stack_detector_ms``, ``stack_targets_ms``, ``stack_anchors_ms``,
+    ``stack_control_ms``) and what the frame held (``stack_bar_boxes``, ``stack_anchor_boxes``,
+    ``stack_anchor_candidates``).
+    """
+    from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
+    from flyanchor.anchor_control.pid import AnchorPid
+    from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
+    from flyanchor.mission.rig import head_angles_to, robot_geometry
+    from flyanchor.planner.sequencer import WaypointSequencer
+    from flyanchor.planner.tying import plan_tying_path_world
+    from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
+    from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
+    from flyanchor.recognition.target_frame import TargetObservation
+
+    check_int_at_least("repeats", repeats, 1)
+    cfg = StackConfig()
+    det = YoloOnnxDetector(Path(model_path) if model_path is not None else default_model_path())
+    world = _flying_world(scenario, seed)
+    try:
+        world.advance(3.0)  # the drones climb to their hover height
+        T_cubix_init, _, p_cubix_head = robot_geometry(world)
+        T_wc = world.truth.T_world_cubix()
+        front = [i for i in range(len(world.drones)) if (T_wc @ T_cubix_init[i])[0, 3] >= T_wc[0, 3]] or [0]
+        p_aim = np.mean([world.truth.p_world_drone(i) for i in front], axis=0)  # set-up only: where the head looks
+        world.set_pan_tilt(*head_angles_to(T_wc, p_cubix_head, p_aim))
+        world.advance(1.0)
+        frame = None
+        while frame is None:
+            world.step()
+            frame = world.camera_frame()
+        odoms = [world.drone_odometry(i) for i in range(len(world.drones))]
+        ekfs = [AnchorEkf(T_wc @ T_cubix_init[i], cfg.anchor_ekf) for i in range(len(world.drones))]
+        pids = [AnchorPid(cfg.pid) for _ in ekfs]
+        path = plan_tying_path_world(make_transform(np.eye(3), p_aim + np.array([0.5, 0.0, 0.5])), 0.04, cfg.planner)
+        seqs = [WaypointSequencer(path, cfg.sequencer.reach_radius_m, cfg.sequencer.max_reach_speed_mps) for _ in ekfs]
+    finally:
+        world.close()
+    rc = cfg.recognition
+    dt = 1.0 / 30.0
+    det.detect(frame.rgb)  # warm up
+    parts: dict[str, list[float]] = {"detector": [], "targets": [], "anchors": [], "control": [], "total": []}
+    counts = (0, 0, 0)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        dets = det.detect(frame.rgb)
+        t1 = time.perf_counter()
+        bars = [d for d in dets if d.label in ("bar", "branch")]
+        obs = recognise_targets(frame.depth_m, bars, frame.intrinsics, frame.T_world_camera, rc) if bars else []
+        known = [KnownCapsule.from_frame(o.T_world_target, o.diameter_m, o.visible_length_m) for o in obs
+                 if isinstance(o, TargetObservation) and o.diameter_m and o.visible_length_m]
+        t2 = time.perf_counter()
+        anchors = [d for d in dets if d.label == "anchor"]
+        cands = np.zeros((0, 3))
+        if anchors:
+            depth = frame.depth_m
+            if known:
+                depth = mask_known_targets(depth, frame.intrinsics, frame.T_world_camera, [d.box_xyxy for d in anchors], known,
+                                           0.05)
+            per_box = recognise_anchor_candidates(depth, anchors, frame.intrinsics, frame.T_world_camera, rc)
+            cands = np.array([o.p_world for ob in per_box for o in ob]).reshape(-1, 3)
+        t3 = time.perf_counter()
+        assigned = assign_observations(ekfs, cands) if len(cands) else [None] * len(ekfs)
+        for ekf, pid, seq, odom, j in zip(ekfs, pids, seqs, odoms, assigned):
+            if ekf.initialized:
+                ekf.predict(dt)
+            ekf.update(None if j is None else cands[j], odom)
+            p_ref = seq.update(ekf.p_world, ekf.v_world) if ekf.initialized else ekf.p_world
+            pid.step(ekf.p_world, ekf.v_world, p_ref, ekf.yaw_world, dt)
+        t4 = time.perf_counter()
+        for k, v in zip(("detector", "targets", "anchors", "control", "total"), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
+            parts[k].append(1e3 * v)
+        counts = (len(bars), len(anchors), len(cands))
+    out = {"stack_ms_per_frame_median": float(np.median(parts["total"])),
+           "stack_ms_per_frame_p90": float(np.percentile(parts["total"], 90))}
+    for k in ("detector", "targets", "anchors", "control"):
+        out[f"stack_{k}_ms"] = float(np.median(parts[k]))
+    out.update(stack_bar_boxes=float(counts[0]), stack_anchor_boxes=float(counts[1]), stack_anchor_candidates=float(counts[2]))
+    return out
+
+
 def mission_benchmark(scenario: str = "cliff", seed: int = 0, sim_loop: str = "lockstep") -> dict[str, float]:
     """A whole simulated mission with its defaults (the shipped YOLO, no outputs) in ``sim_loop``
     (:data:`flyanchor.mission.simrun.SIM_LOOP_CHOICES`): ``mission_wall_per_sim_s`` wall seconds per
@@ -216,6 +305,7 @@ def run_benchmarks(repeats: int = 30, seed: int = 0, mission: bool = True) -> di
     out.update(run_perception_benchmark(repeats=repeats, seed=seed))
     out.update(control_tick_benchmark(seed=seed))
     out.update(sim_benchmark(seed=seed))
+    out.update(stack_frame_benchmark(seed=seed, repeats=repeats))
     from flyanchor.detector.onnx_detector import detector_benchmark
 
     out.update(detector_benchmark())

@@ -63,3 +63,15 @@ def test_compiled_depth_post_processing_equals_the_numpy_reference() -> None:
             assert 0.0 < float((ref > 0).mean()) < 1.0
     finally:
         world.close()
+
+
+def test_stack_frame_benchmark_times_the_whole_chain_on_a_frame_with_drones_in_view() -> None:
+    from flyanchor.bench import stack_frame_benchmark
+
+    out = stack_frame_benchmark(repeats=2)
+    parts = [out[f"stack_{k}_ms"] for k in ("detector", "targets", "anchors", "control")]
+    assert all(math.isfinite(p) and p >= 0.0 for p in parts)
+    assert out["stack_ms_per_frame_median"] > 0.0 and out["stack_ms_per_frame_p90"] >= out["stack_ms_per_frame_median"] * 0.5
+    assert out["stack_bar_boxes"] >= 1 and out["stack_anchor_boxes"] >= 1  # the tying view: bars and drones
+    with pytest.raises(ValueError, match="repeats"):
+        stack_frame_benchmark(repeats=0)
