@@ -71,7 +71,7 @@ def test_stack_frame_benchmark_times_the_whole_chain_on_a_frame_with_drones_in_v
     out = stack_frame_benchmark(repeats=2)
     parts = [out[f"stack_{k}_ms"] for k in ("detector", "targets", "anchors", "control")]
     assert all(math.isfinite(p) and p >= 0.0 for p in parts)
-    assert out["stack_ms_per_frame_median"] > 0.0 and out["stack_ms_per_frame_p90"] >= out["stack_ms_per_frame_median"] * 0.5
+    assert 0.0 < out["stack_ms_per_frame_median"] <= out["stack_ms_per_frame_p90"]
     assert out["stack_bar_boxes"] >= 1 and out["stack_anchor_boxes"] >= 1  # the tying view: bars and drones
     with pytest.raises(ValueError, match="repeats"):
         stack_frame_benchmark(repeats=0)

@@ -156,7 +156,7 @@ def test_run_simulated_mission_over_udp_reports_the_link_and_releases_the_socket
 
     rigs: list[UdpSimRig] = []
 
-    def build(world, link):  # noqa: ANN001, ANN202 - this file's own addresses instead of 127.0.0.2
+    def build(world, link, sim_loop, period_s):  # noqa: ANN001, ANN202 - this file's own addresses instead of 127.0.0.2
         assert link == "udp"
         rigs.append(UdpSimRig(world, first_host=77, state_port=28877))
         return rigs[-1]
