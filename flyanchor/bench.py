@@ -161,7 +161,8 @@ def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3
         from flyanchor.detector.onnx_detector import YoloOnnxConfig, YoloOnnxDetector, default_model_path
 
         path = Path(model_path) if model_path is not None else default_model_path()
-        dets = {"pipelined": YoloOnnxDetector(path), "serial": YoloOnnxDetector(path, config=YoloOnnxConfig(num_threads=1))}
+        dets = {"pipelined": YoloOnnxDetector(path, config=YoloOnnxConfig(spin_wait=False)),  # as run_simulated_mission
+                "serial": YoloOnnxDetector(path, config=YoloOnnxConfig(num_threads=1))}
     runs: dict[str, list[dict[str, float]]] = {"plain": [], "pipelined": [], "serial": []}
     for _ in range(repeats):
         runs["plain"].append(_timed_loop(scenario, seed, sim_s, None, True, period_s))

@@ -100,3 +100,15 @@ def test_eval_command_on_samples(tmp_path: Path) -> None:
     assert set(result["map50"]) == {"bar", "branch", "anchor"} and result["n_images"] == len(SAMPLE_IMAGES)
     assert all(v is None or 0.0 <= v <= 1.0 for v in [*result["map50"].values(), *result["map50_95"].values()])
     assert result["latency_ms_median"] > 0
+
+
+def test_threads_that_sleep_between_operators_give_the_same_boxes(detector: YoloOnnxDetector) -> None:
+    from flyanchor.detector.onnx_detector import YoloOnnxConfig
+
+    sleeping = YoloOnnxDetector(MODEL, config=YoloOnnxConfig(spin_wait=False))
+    for path in SAMPLE_IMAGES:
+        rgb = load_image(path)
+        a, b = detector.detect_arrays(rgb), sleeping.detect_arrays(rgb)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+        assert len(a[0]) > 0

@@ -110,7 +110,7 @@ def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
     raise ValueError(f"detector must be one of {list(DETECTOR_CHOICES)}, a model path or a factory, got {spec!r}")
 
 
-def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig: Any) -> Any:
+def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig: Any, sim_loop: str = "lockstep") -> Any:
     if callable(spec):
         return spec(world)
     if model_path is None:
@@ -118,9 +118,11 @@ def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig
 
         # the oracle segments the state the stack's frame was rendered from (a pipelined rig's snapshot)
         return OracleDetector.from_scene(world.camera, getattr(rig, "mirror_data", world.data), world.index)
-    from flyanchor.detector.onnx_detector import YoloOnnxDetector
+    from flyanchor.detector.onnx_detector import YoloOnnxConfig, YoloOnnxDetector
 
-    return YoloOnnxDetector(model_path)
+    # beside the physics thread, ONNX Runtime's workers sleep between operators instead of spinning on
+    # the core the physics and the renderer need (measured: 0.40-0.47 → 0.51-0.65 × real time)
+    return YoloOnnxDetector(model_path, config=YoloOnnxConfig(spin_wait=sim_loop != "pipelined"))
 
 
 def _settle(rig: Any, world: Any, timeout_s: float) -> dict[str, Any]:
@@ -208,7 +210,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
 
             pacer = RealTimePacer(lambda: world.t)
             rig.on_wait.append(pacer)
-        det = _build_detector(detector, model_path, world, rig)
+        det = _build_detector(detector, model_path, world, rig, sim_loop if link == "sim" else "lockstep")
         runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
         truth.runner = runner
         recorder = MissionRecorder(world, record, writer)
