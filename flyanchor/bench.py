@@ -96,7 +96,7 @@ def _timed_loop(scenario: str, seed: int, sim_s: float, detector: Any | None, pa
         world.step_timing = timing
         wait = render = det = 0.0
         frames = 0
-        n = max(1, int(round(sim_s / period_s)))
+        n = max(1, round(sim_s / period_s))
         t0 = time.perf_counter()
         for _ in range(n):
             t1 = time.perf_counter()
