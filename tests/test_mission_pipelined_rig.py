@@ -88,3 +88,24 @@ def test_commands_act_one_control_period_after_the_readings() -> None:
     finally:
         rig.close()
         world.close()
+
+
+def test_a_safe_stop_drops_the_queued_commands_and_lands_at_once() -> None:
+    world = SimWorld("cliff", seed=0)
+    rig = PipelinedSimRig(world, PERIOD_S, parallel=True)
+    try:
+        rig.set_helipads(True)
+        rig.wait(1.0)
+        rig.drones[0].takeoff()
+        rig.wait(1.0)
+        assert rig.drones[0].is_flying
+        rig.winches[0].command_length(3.0, 0.242)
+        rig.safe_stop()
+        assert world.drones[0].mode == "landing"  # at once, not a period later
+        rig.drones[0].send_rc(0, 50, 0, 0)
+        rig.wait(3.0)
+        assert not rig.drones[0].is_flying
+        assert rig.winches[0].read().paid_out_m < 3.0 - 0.5  # the queued pay-out never ran
+    finally:
+        rig.close()
+        world.close()

@@ -148,8 +148,10 @@ class PipelinedSimRig:
         return self._p_cubix_exit[i].copy()
 
     def safe_stop(self) -> None:
-        """Leave the world safe at once (after joining the integration): drones land, winches hold."""
+        """Leave the world safe at once (after joining the integration): drones land, winches hold; the
+        commands still queued are dropped (a take-off given before the stop never happens)."""
         self.sync()
+        self._pending.clear()
         self.world.safe_stop()
 
 
