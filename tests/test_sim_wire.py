@@ -410,3 +410,17 @@ def test_compiled_box_plane_and_broadphase_step_like_the_references() -> None:
         loc = np.abs(wires[0].nodes_world - box.center_world)
         on_box += int(np.all(loc < box.half_size_m + 0.002, axis=1).sum())
     assert on_box > 0
+
+
+def test_the_hooks_gap_to_every_near_bar_at_once_equals_each_bars_gap_bit_for_bit() -> None:
+    from flyanchor.sim.wire import _capsule_gaps_m, _point_capsules_gaps_m
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        k = int(rng.integers(1, 30))
+        p0 = 2.0 * rng.normal(size=(k, 3))
+        p1 = p0 + rng.normal(size=(k, 3))
+        r = rng.uniform(0.01, 0.1, k)
+        p = 2.0 * rng.normal(size=3)
+        each = np.array([_capsule_gaps_m(p[None], Capsule(p0[i], p1[i], float(r[i])))[0] for i in range(k)])
+        np.testing.assert_array_equal(_point_capsules_gaps_m(p, p0, p1, r), each)

@@ -316,6 +316,15 @@ def _capsule_gaps_m(points: NDArray[np.float64], c: Capsule) -> NDArray[np.float
     return np.linalg.norm(points - (a + t[:, None] * (b - a)), axis=1) - c.radius_m
 
 
+def _point_capsules_gaps_m(p: NDArray[np.float64], p0: NDArray[np.float64], p1: NDArray[np.float64],
+                           radius_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance (K,) [m] of one point ``p`` (3,) [m; world] from the surfaces of K capsules ``p0`` → ``p1``
+    (K, 3) [m; world] of ``radius_m`` (K,) [m]; row k equals ``_capsule_gaps_m(p[None], capsule k)`` bit for bit."""
+    pts = np.broadcast_to(p, p0.shape)
+    t = point_segment_param(pts, p0, p1)
+    return np.linalg.norm(pts - (p0 + t[:, None] * (p1 - p0)), axis=1) - radius_m
+
+
 # --------------------------------------------------------------------------------------------------
 # The wire
 # --------------------------------------------------------------------------------------------------
@@ -691,9 +700,14 @@ class Wire:
         caps = [o for o in self._near_obstacles if isinstance(o, Capsule)]
         if not caps:
             return
-        gaps = [float(_capsule_gaps_m(pa[None], c)[0]) for c in caps]
+        if self._cap_a.shape[0] == len(caps):  # the near capsules' arrays (:meth:`_set_near_capsules`), in order
+            p0, p1, radius = self._cap_a, self._cap_b, self._cap_radius
+        else:
+            p0, p1 = np.array([c.p0_world for c in caps]), np.array([c.p1_world for c in caps])
+            radius = np.array([c.radius_m for c in caps], dtype=np.float64)
+        gaps = _point_capsules_gaps_m(pa, p0, p1, radius)
         ib = int(np.argmin(gaps))
-        if gaps[ib] > P.hook_catch_bar_gap_m:
+        if float(gaps[ib]) > P.hook_catch_bar_gap_m:
             return
         p_catch = pa.copy()
         arc_from_anchor = np.cumsum(self._rest[::-1])[::-1]
