@@ -7,6 +7,8 @@ waiting for simulated time, so ``SimDroneLink.takeoff()`` returns as soon as the
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
@@ -19,15 +21,17 @@ __all__ = ["SimDroneLink", "SimRgbdSource", "SimWinchDrive"]
 
 
 class SimRgbdSource:
-    """:class:`~flyanchor.hardware.protocols.RgbdSource` over ``world.camera_frame()``.
+    """:class:`~flyanchor.hardware.protocols.RgbdSource` over ``world.camera_frame()`` (or ``frames``, a
+    callable with the same contract, e.g. a snapshot's ``camera_frame``).
 
     ``read()`` returns a frame when one is due at the world's current time (camera rate), else None.
     ``T_world_camera`` is the pose CubiX itself knows (T265-based), as the world reports it. The depth
     is float [m], not quantised: ``depth_scale_m`` is None.
     """
 
-    def __init__(self, world: SimWorld) -> None:
+    def __init__(self, world: SimWorld, frames: Callable[[], RgbdFrame | None] | None = None) -> None:
         self.world = world
+        self._frames = frames if frames is not None else world.camera_frame
         self._running = False
 
     def start(self) -> None:
@@ -40,7 +44,7 @@ class SimRgbdSource:
 
     def read(self) -> RgbdFrame | None:
         """The frame due at the world's current time, or None."""
-        return self.world.camera_frame() if self._running else None
+        return self._frames() if self._running else None
 
     @property
     def intrinsics(self) -> CameraIntrinsics:

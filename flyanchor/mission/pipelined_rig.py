@@ -33,9 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
+from flyanchor.hardware.sim import SimRgbdSource
 from flyanchor.mission.rig import robot_geometry
-from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.sim.camera import RgbdFrame
 from flyanchor.sim.mjcf import set_helipads
 from flyanchor.sim.snapshot import WorldSnapshot
 from flyanchor.sim.world import SimWorld
@@ -68,7 +67,7 @@ class PipelinedSimRig:
         self._ahead: Future[None] | None = None
         self._world_ahead = False  # the world is at snapshot time + lookahead (the integration has been joined)
         self.snapshot = WorldSnapshot(world, self._mirror, self._rng_t265)
-        self.camera = SnapshotRgbdSource(self)
+        self.camera = SimRgbdSource(world, lambda: self.snapshot.camera_frame())  # the frame due at the snapshot
         self.drones = [SnapshotDroneLink(self, i) for i in range(len(world.drones))]
         self.winches = [SnapshotWinchDrive(self, i) for i in range(len(world.winches))]
         self.camera.start()
@@ -153,36 +152,6 @@ class PipelinedSimRig:
         self.sync()
         self._pending.clear()
         self.world.safe_stop()
-
-
-class SnapshotRgbdSource:
-    """:class:`~flyanchor.hardware.protocols.RgbdSource`: the D455 frame due at the rig's snapshot instant."""
-
-    def __init__(self, rig: PipelinedSimRig) -> None:
-        self._rig = rig
-        self._running = False
-
-    def start(self) -> None:
-        """Start delivering frames."""
-        self._running = True
-
-    def stop(self) -> None:
-        """Stop delivering frames (``read()`` returns None)."""
-        self._running = False
-
-    def read(self) -> RgbdFrame | None:
-        """The frame due at the snapshot's instant (once), or None."""
-        return self._rig.snapshot.camera_frame() if self._running else None
-
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """Pinhole intrinsics [px] of the rendered (aligned) images."""
-        return self._rig.world.camera.intrinsics
-
-    @property
-    def depth_scale_m(self) -> float | None:
-        """None: simulated depth is float metres, not raw units."""
-        return None
 
 
 class SnapshotDroneLink:
