@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 
 import mujoco
 import numpy as np
@@ -93,10 +94,14 @@ class PipelinedSimRig:
         if self._world_ahead:
             return
         self._world_ahead = True  # also after an error: the world is never integrated twice
-        if ahead is not None:
-            ahead.result()  # re-raises the physics thread's error (e.g. SimulationDiverged)
-        else:
+        if ahead is None:
             self.world.advance_steps(self.lookahead_steps)
+            return
+        try:
+            ahead.result()  # re-raises the physics thread's error (e.g. SimulationDiverged)
+        except BaseException:
+            wait_futures([ahead])  # on Ctrl-C too: the period in flight ends before anything else touches the world
+            raise
 
     def wait(self, dt_s: float) -> None:
         """Let ``dt_s`` [s] of simulated time pass (at least one period; whole physics steps)."""
