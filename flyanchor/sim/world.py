@@ -393,6 +393,8 @@ class SimWorld:
         The frame's ``T_world_camera`` is CubiX's T265 pose composed with the head's kinematics (what the
         robot itself knows), not the renderer's truth.
         """
+        if not self.camera.due(self.t):  # no copies of the wires and the pose for a frame that is not due
+            return None
         return self.render_camera_frame(self.data, [w.nodes_world for w in self.wires], self.t, self.truth.T_world_cubix(),
                                         self.cubix_pose_t265)
 
