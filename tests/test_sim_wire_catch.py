@@ -68,3 +68,20 @@ def test_without_the_catch_the_slippery_wire_does_not_hold(flown: Wire) -> None:
     # the wire pulled through: it no longer wraps the bar, and the anchor is far from it
     assert abs(r.wrap_turns) < 1.0
     assert float(np.linalg.norm((w.p_world_anchor - P_BAR)[[0, 2]])) > 0.2
+
+
+def test_substeps_in_one_call_equal_substeps_one_by_one_through_the_catch(flown: Wire) -> None:
+    """``Wire.fused_substeps`` (the substeps up to a node change in one compiled call) winds, catches
+    and holds the knot exactly as one call per substep: the same nodes, bit for bit."""
+    runs = []
+    for fused in (True, False):
+        w = copy.deepcopy(flown)
+        w.fused_substeps = fused
+        r = judge_tie(w, BAR, hold_tension_n=150.0, hold_time_s=0.2, max_wind_time_s=15.0, in_place=True)
+        runs.append((w, r))
+    (a, ra), (b, rb) = runs
+    assert a.anchor_caught and b.anchor_caught
+    assert ra.tied == rb.tied and ra.tension_reached_n == rb.tension_reached_n
+    assert a.n_nodes == b.n_nodes < flown.n_nodes  # wound in: nodes went onto the drum
+    np.testing.assert_array_equal(a.nodes_world, b.nodes_world)
+    np.testing.assert_array_equal(a.velocities_world, b.velocities_world)

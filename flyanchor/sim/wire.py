@@ -148,6 +148,7 @@ from flyanchor.sim.wire_kernels import (
     self_contact,
     solve_chain,
     substep,
+    substeps,
 )
 from flyanchor.sim.wire_kernels import OBSTACLE_BOX, OBSTACLE_CAPSULE, OBSTACLE_PLANE
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
@@ -656,7 +657,13 @@ class Wire:
         kernel = self._uses_substep_kernel()
         if kernel:
             fp, ip = self._kernel_params(h)
-        for k in range(1, ns + 1):
+        k = 1
+        while k <= ns:
+            if kernel and self.fused_substeps:
+                # the substeps up to the next node change in one compiled call (it releases the GIL)
+                k = self._substeps_kernel(k, ns, h, pe0, dpe, pa0, dpa, free, L0, L1, f_ext, acc, fp, ip)
+                if k > ns:
+                    break
             a = k / ns
             if L1 != L0:
                 self._set_paid_out(L0 + a * (L1 - L0))
@@ -668,6 +675,7 @@ class Wire:
             else:
                 self._substep_phases(h, pe, pa, f_ext)
                 self._accumulate_end_forces(acc, h)
+            k += 1
         self.tension_at_exit_n = float(acc[0]) / ns
         self.tension_at_anchor_n = float(acc[1]) / ns
         self.force_on_exit_world = acc[2:5] / ns
@@ -891,6 +899,9 @@ class Wire:
     #: any of :data:`_PHASES` replaced on the instance (e.g. by its ``_reference``), runs
     #: :meth:`_substep_phases`, which calls the phase methods one by one (the same result).
     compiled_substep: bool = True
+    #: Whether :meth:`step` runs its compiled substeps up to the next node change in one call
+    #: (:func:`wire_kernels.substeps`, which holds no GIL) rather than one call per substep (the same result).
+    fused_substeps: bool = True
     #: The phase methods that :func:`wire_kernels.substep` inlines.
     _PHASES: tuple[str, ...] = ("_predict", "_begin_capsule_contacts", "_solve_chain", "_capsule_friction", "_collide",
                                 "_collide_capsule", "_collide_box", "_collide_plane", "_self_contact",
@@ -954,6 +965,31 @@ class Wire:
             self._cap_ab2, self._cap_R, self._cap_radius, self._box_c, self._box_R, self._box_h, self._plane_n,
             self._plane_d, self._obs_kind, self._obs_index, end_acc)
         self._x = p
+
+    def _substeps_kernel(self, k: int, ns: int, h: float, pe0: NDArray[np.float64], dpe: NDArray[np.float64],
+                         pa0: NDArray[np.float64], dpa: NDArray[np.float64], free: bool, L0: float, L1: float,
+                         f_ext: NDArray[np.float64], end_acc: NDArray[np.float64], fp: NDArray[np.float64],
+                         ip: NDArray[np.int64]) -> int:
+        """Substeps ``k`` … ``ns`` of :meth:`step` through :func:`wire_kernels.substeps` (the same
+        arithmetic as :meth:`_set_paid_out`, :meth:`_freeze_knot` and :meth:`_substep_kernel` one by
+        one), up to the first that inserts or removes a node. Returns the next substep to do."""
+        N = len(self._x)
+        stick = self._stick if len(self._stick) == N else np.zeros(N, dtype=bool)
+        lifted = self._lifted if len(self._lifted) == N else np.zeros(N, dtype=bool)
+        if len(self._sliding) != N:
+            self._sliding = np.zeros(N, dtype=bool)
+        knot_n = 0 if self._caught is None else int(self._caught[0])
+        out = substeps(
+            self._x, self._v, self._w, self._m, self._rest, self._radius, self._mu, stick, lifted, self._sliding,
+            self._free_anchor, h, k, ns, pe0, dpe, pa0, dpa, L0, L1, float(self._rest[1:].sum()), knot_n,
+            0.5 * self.params.mass_per_m_kg, f_ext, fp, ip, self._cap_a, self._cap_b, self._cap_ab, self._cap_ab2,
+            self._cap_R, self._cap_radius, self._box_c, self._box_R, self._box_h, self._plane_n, self._plane_d,
+            self._obs_kind, self._obs_index, end_acc)
+        k_next = int(out[0])
+        if k_next > k:
+            (self._x, self._mu_prev, self._cmask, self._nu, self._ccap, self._wk, self._stick, self._lifted,
+             self._slid, self._contact_N, self._dyn_contact, self._near_mask, self._sliding) = out[1:]
+        return k_next
 
     def _substep_phases(self, h: float, pe: NDArray[np.float64], pa: NDArray[np.float64] | None,
                         f_ext: NDArray[np.float64]) -> None:

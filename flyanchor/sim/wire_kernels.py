@@ -1348,6 +1348,78 @@ def substep(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float6
     end_acc[7] += Tn * e2 / n1
     return p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding_new
 
+@njit(cache=True, nogil=True)
+def substeps(x: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], mass: NDArray[np.float64],
+             rest: NDArray[np.float64], radius: NDArray[np.float64], mu: NDArray[np.float64], stick: NDArray[np.bool_],
+             lifted: NDArray[np.bool_], sliding: NDArray[np.bool_], free_anchor: bool, h: float, k_start: int, ns: int,
+             pe0: NDArray[np.float64], dpe: NDArray[np.float64], pa0: NDArray[np.float64], dpa: NDArray[np.float64],
+             L0: float, L1: float, tail: float, knot_n: int, half_mass_per_m: float, f_ext: NDArray[np.float64],
+             fparams: NDArray[np.float64], iparams: NDArray[np.int64], cap_a: NDArray[np.float64],
+             cap_b: NDArray[np.float64], cap_ab: NDArray[np.float64], cap_ab2: NDArray[np.float64],
+             cap_R: NDArray[np.float64], cap_radius: NDArray[np.float64], box_c: NDArray[np.float64],
+             box_R: NDArray[np.float64], box_h: NDArray[np.float64], plane_n: NDArray[np.float64],
+             plane_d: NDArray[np.float64], obs_kind: NDArray[np.int64], obs_idx: NDArray[np.int64],
+             end_acc: NDArray[np.float64]):
+    """Substeps ``k_start`` … ``ns`` of :meth:`flyanchor.sim.wire.Wire.step` in one call, as its loop
+    does them one by one: substep k of ``h`` [s] moves the exit to ``pe0 + (k/ns)·dpe`` and a
+    kinematic anchor to ``pa0 + (k/ns)·dpa`` (3,) [m; world]; when the paid-out length changes
+    (``L1 != L0`` [m]), it first realises ``L0 + (k/ns)(L1 - L0)`` at the exit segment (``rest[0]``
+    and the exit nodes' ``mass`` / ``w``, as ``Wire._set_paid_out`` without a node change; ``tail``
+    = ``rest[1:].sum()`` [m], which that leaves alone; ``half_mass_per_m`` = ½ mass per length
+    [kg/m]) and holds the caught knot's last ``knot_n``
+    nodes still (0: no knot). It stops before a substep whose length needs a node inserted or
+    removed (or with fewer than 3 nodes), which the caller does itself.
+
+    State arrays as in :func:`substep` (``rest``, ``mass``, ``w``, ``v`` and ``mu`` in place; ``stick``
+    / ``lifted`` / ``sliding`` the last substep's flags, length N). Returns (the next substep to do —
+    ``ns + 1`` when all are done — then :func:`substep`'s arrays after the last substep done; with no
+    substep done they are placeholders of the right types)."""
+    N = x.shape[0]
+    l_seg = fparams[13]
+    p = x
+    mu_prev = mu.copy()
+    cmask = np.zeros(N, dtype=np.bool_)
+    nu = np.zeros((N, 3))
+    ccap = np.full(N, -1, dtype=np.int64)
+    wk = w.copy()
+    slid = np.zeros(N, dtype=np.bool_)
+    contact_N = np.zeros(N)
+    dyn = np.zeros(N, dtype=np.bool_)
+    near_mask = np.zeros(N, dtype=np.bool_)
+    pe = np.empty(3)
+    pa = np.empty(3)
+    k = k_start
+    while k <= ns:
+        a = k / ns
+        if L1 != L0:
+            L = max(L0 + a * (L1 - L0), 1e-4)
+            r0 = L - tail
+            if N < 3 or r0 > 1.5 * l_seg or r0 < 0.5 * l_seg:
+                return k, p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding
+            rest[0] = max(r0, 1e-4)
+            mass[0] = max(half_mass_per_m * rest[0], 1e-9)
+            m1 = max(half_mass_per_m * rest[1] + half_mass_per_m * rest[0], 1e-9)
+            mass[1] = m1
+            w[1] = 1.0 / m1
+            if knot_n > 0:
+                n = min(knot_n, N - 1)
+                for i in range(N - n if n > 0 else 0, N):
+                    w[i] = 0.0
+                    v[i, 0] = 0.0
+                    v[i, 1] = 0.0
+                    v[i, 2] = 0.0
+        for j in range(3):
+            pe[j] = pe0[j] + a * dpe[j]
+            pa[j] = pe[j] if free_anchor else pa0[j] + a * dpa[j]
+        (p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding) = substep(
+            x, v, w, mass, rest, radius, mu, stick, lifted, sliding, free_anchor, h, pe, pa, f_ext, fparams, iparams,
+            cap_a, cap_b, cap_ab, cap_ab2, cap_R, cap_radius, box_c, box_R, box_h, plane_n, plane_d, obs_kind, obs_idx,
+            end_acc)
+        x = p
+        k += 1
+    return k, p, mu_prev, cmask, nu, ccap, wk, stick, lifted, slid, contact_N, dyn, near_mask, sliding
+
+
 __all__ = [
     "begin_capsule_contacts",
     "broadphase_keep",
@@ -1363,4 +1435,5 @@ __all__ = [
     "slide_capstan_runs",
     "solve_chain",
     "substep",
+    "substeps",
 ]
