@@ -12,11 +12,11 @@ from flyanchor.sim.world import SimWorld
 PERIOD_S = 1.0 / 30.0
 
 
-def _fly(parallel: bool, seconds: float = 1.5) -> dict[str, list]:
-    """Four drones take off and are steered from their own odometry; every reading the stack gets and
-    the world's final truth."""
+def _fly(parallel: bool, seconds: float = 1.5, render_ahead: bool = True) -> dict[str, list]:
+    """Four drones take off and are steered from their own odometry; every reading the stack gets, the
+    world's final truth and how many frames had been rendered ahead (``ahead``)."""
     world = SimWorld("four_frames", seed=3)
-    rig = PipelinedSimRig(world, PERIOD_S, parallel=parallel)
+    rig = PipelinedSimRig(world, PERIOD_S, parallel=parallel, render_ahead=render_ahead)
     log: dict[str, list] = {"odom": [], "winch": [], "pose": [], "rgb": [], "depth": [], "qpos": [], "wires": []}
     try:
         rig.set_helipads(True)
@@ -39,6 +39,7 @@ def _fly(parallel: bool, seconds: float = 1.5) -> dict[str, list]:
                     d.send_rc(int(np.clip(-40 * o.v_odom[1], -100, 100)), 20 if i % 2 else -20, 10, 0)
             log["winch"].append([(w.read().paid_out_m, w.read().tension_n) for w in rig.winches])
         rig.close()
+        log["ahead"] = [rig.frames_rendered_ahead]
         log["qpos"].append(world.data.qpos.copy())
         log["wires"] += [w.nodes_world for w in world.wires]
     finally:
@@ -49,14 +50,21 @@ def _fly(parallel: bool, seconds: float = 1.5) -> dict[str, list]:
 
 @pytest.fixture(scope="module")
 def runs() -> dict[str, dict[str, list]]:
-    return {"parallel": _fly(True), "serial": _fly(False), "parallel again": _fly(True)}
+    return {"parallel": _fly(True), "serial": _fly(False), "parallel again": _fly(True),
+            "rendered at the read": _fly(True, render_ahead=False)}
 
 
-@pytest.mark.parametrize("other", ["serial", "parallel again"])
+@pytest.mark.parametrize("other", ["serial", "parallel again", "rendered at the read"])
 def test_the_physics_beside_the_stack_gives_the_same_run_bit_for_bit(runs: dict, other: str) -> None:
     a, b = runs["parallel"], runs[other]
     assert len(a["rgb"]) >= 40  # every 30 Hz frame was taken
+    # the images were rendered ahead beside the physics, but for the first two reads (the first tells the
+    # rig that frames are read, while the next period already runs); the serial and control runs render at the read
+    assert a["ahead"] == [len(a["rgb"]) - 2]
+    assert b["ahead"] == (a["ahead"] if other == "parallel again" else [0])  # serial: rendered at the read
     for key in a:
+        if key == "ahead":
+            continue
         assert len(a[key]) == len(b[key]), key
         for x, y in zip(a[key], b[key]):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=key)

@@ -17,10 +17,20 @@ Per :meth:`PipelinedSimRig.wait` of n ≥ one period of physics steps, from snap
 3. the physics runs on to s + n;
 4. a :class:`~flyanchor.sim.snapshot.WorldSnapshot` of s + n is taken (every reading of the stack
    until the next wait comes from it) and the ``on_wait`` callbacks run (truth recorders);
-5. the integration of s + n → s + n + period starts (on the thread, or at once with ``parallel`` False).
+5. the integration of s + n → s + n + period starts (on the thread, or at once with ``parallel`` False);
+   when ``parallel``, the stack read the D455 in the period before and a frame will be due at
+   s + n + period, that thread then copies the state it reached and a third thread renders that
+   frame's image and depth from the copy (:meth:`SimWorld.render_camera_raw`, with a GL context of
+   its own: :meth:`D455Camera.twin`) while the physics goes on, so that the stack's next read finds it
+   rendered. The stack's work on frame k, the integration towards k + 2 and the render of frame k + 1
+   then overlap.
 
-Nothing the stack reads or commands depends on whether step 5 runs beside it: ``parallel`` True and
-False give the same run bit for bit (only the wall time differs).
+A frame read at snapshot time s is the one rendered from the snapshot's state: the image rendered
+ahead is used only when the scene it drew (every geom's and the camera's pose, the lights, the
+wires) is that of the snapshot, and otherwise it is rendered again; the D455 noise and the V-SLAM
+pose are drawn at the read, from the streams the physics never touches. Nothing the stack reads or
+commands therefore depends on whether step 5 runs beside it: ``parallel`` True and False give the
+same run bit for bit (only the wall time differs).
 """
 
 from __future__ import annotations
@@ -36,12 +46,16 @@ from numpy.typing import NDArray
 from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
 from flyanchor.hardware.sim import SimRgbdSource
 from flyanchor.mission.rig import robot_geometry
+from flyanchor.sim.camera import D455Camera, RawRgbd, RgbdFrame
 from flyanchor.sim.mjcf import set_helipads
 from flyanchor.sim.snapshot import WorldSnapshot
 from flyanchor.sim.world import SimWorld
 from flyanchor.validate import check_in_range, check_positive
 
 __all__ = ["PipelinedSimRig"]
+
+#: A D455 image rendered ahead and the key of the scene it drew (:func:`_scene_key`).
+_RenderedAhead = tuple[RawRgbd, tuple[NDArray[np.float64], ...]]
 
 #: Flight modes in which :attr:`SnapshotDroneLink.is_flying`.
 _FLYING = ("taking_off", "flying")
@@ -50,14 +64,19 @@ _FLYING = ("taking_off", "flying")
 class PipelinedSimRig:
     """:class:`~flyanchor.mission.rig.Rig` over ``world`` with commands acting ``period_s`` [s] (whole
     physics steps) after the readings they follow, the physics integrating that period beside the
-    stack when ``parallel`` (see the module docstring). Call :meth:`close` when done."""
+    stack when ``parallel`` (see the module docstring); ``render_ahead``: whether, with ``parallel``,
+    the D455 image is rendered ahead beside them (the same frames either way). Call :meth:`close` when done."""
 
-    def __init__(self, world: SimWorld, period_s: float, parallel: bool = True, seed: int | None = None) -> None:
+    def __init__(self, world: SimWorld, period_s: float, parallel: bool = True, seed: int | None = None,
+                 render_ahead: bool = True) -> None:
         self.world = world
         self.lookahead_steps = world.steps_in(check_positive("period_s", period_s))
         if self.lookahead_steps < 1:
             raise ValueError(f"period_s must be at least one physics step ({world.dt} s), got {period_s!r}")
         self.parallel = bool(parallel)
+        self.render_ahead = bool(render_ahead)
+        #: Frames read whose image had been rendered ahead (the others were rendered at the read).
+        self.frames_rendered_ahead = 0
         #: Callbacks run after every :meth:`wait` with the physics stopped at the snapshot's instant
         #: (truth recorders for scoring; never the stack).
         self.on_wait: list[Callable[[], None]] = []
@@ -65,10 +84,20 @@ class PipelinedSimRig:
         self._rng_t265 = np.random.default_rng([world.seed if seed is None else seed, 0x7265])
         self._pending: list[Callable[[], None]] = []
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="flyanchor-physics") if self.parallel else None
-        self._ahead: Future[None] | None = None
+        self._ahead: Future[Future[_RenderedAhead] | None] | None = None
         self._world_ahead = False  # the world is at snapshot time + lookahead (the integration has been joined)
         self.snapshot = WorldSnapshot(world, self._mirror, self._rng_t265)
-        self.camera = SimRgbdSource(world, lambda: self.snapshot.camera_frame())  # the frame due at the snapshot
+        self._renderer = (ThreadPoolExecutor(1, thread_name_prefix="flyanchor-render")
+                          if self.parallel and self.render_ahead else None)
+        self._twin: D455Camera | None = None  # renders ahead, made and used on the render thread only
+        # two copies of the state to render from, taken in turn by the physics thread, each with its render
+        self._render_states = [mujoco.MjData(world.model), mujoco.MjData(world.model)]
+        self._render_jobs: list[Future[_RenderedAhead] | None] = [None, None]
+        self._render_slot = 0
+        self._raw_ahead: Future[_RenderedAhead] | None = None  # rendering for the next snapshot
+        self._rendered_ahead: Future[_RenderedAhead] | None = None  # rendered for the current snapshot
+        self._frame_read = False  # the stack read a D455 frame since the last wait
+        self.camera = SimRgbdSource(world, self._camera_frame)  # the frame due at the snapshot
         self.drones = [SnapshotDroneLink(self, i) for i in range(len(world.drones))]
         self.winches = [SnapshotWinchDrive(self, i) for i in range(len(world.winches))]
         self.camera.start()
@@ -95,10 +124,10 @@ class PipelinedSimRig:
             return
         self._world_ahead = True  # also after an error: the world is never integrated twice
         if ahead is None:
-            self.world.advance_steps(self.lookahead_steps)
+            self._raw_ahead = self._advance(False)
             return
         try:
-            ahead.result()  # re-raises the physics thread's error (e.g. SimulationDiverged)
+            self._raw_ahead = ahead.result()  # re-raises the physics thread's error (e.g. SimulationDiverged)
         except BaseException:
             wait_futures([ahead])  # on Ctrl-C too: the period in flight ends before anything else touches the world
             raise
@@ -109,18 +138,78 @@ class PipelinedSimRig:
         if n < self.lookahead_steps:
             raise ValueError(f"dt_s must be at least one control period ({self.lookahead_steps} physics steps), got {dt_s!r}")
         self.sync()
+        rendered, self._raw_ahead = self._raw_ahead, None
         pending, self._pending = self._pending, []
         for action in pending:
             action()
         self.world.advance_steps(n - self.lookahead_steps)
         self.snapshot = WorldSnapshot(self.world, self._mirror, self._rng_t265)
+        self._rendered_ahead = rendered
         self._world_ahead = False
         for callback in self.on_wait:
             callback()
+        render_ahead, self._frame_read = self._renderer is not None and self._frame_read and self._frame_due_ahead(), False
         if self._executor is not None:
-            self._ahead = self._executor.submit(self.world.advance_steps, self.lookahead_steps)
+            self._ahead = self._executor.submit(self._advance, render_ahead)
         else:
-            self.sync()
+            self._world_ahead = True
+            self._raw_ahead = self._advance(render_ahead)
+
+    def _frame_due_ahead(self) -> bool:
+        """Whether a D455 frame will be due one period after the snapshot, once the stack has read the
+        frame due at the snapshot (if one is)."""
+        cam = self.world.camera
+        t, t_ahead = self.snapshot.t_s, self.snapshot.t_s + self.lookahead_steps * self.world.dt
+        if cam.due(t):
+            return t_ahead >= (np.floor(t / cam.period_s + 1e-9) + 1.0) * cam.period_s - 1e-9
+        return cam.due(t_ahead)
+
+    def _advance(self, render_ahead: bool) -> Future[_RenderedAhead] | None:
+        """Integrate one period; with ``render_ahead``, then copy the state reached and start rendering
+        its D455 image on the render thread (the render's future)."""
+        self.world.advance_steps(self.lookahead_steps)
+        if not render_ahead or self._renderer is None:
+            return None
+        k = self._render_slot
+        self._render_slot = 1 - k
+        job = self._render_jobs[k]
+        if job is not None:
+            wait_futures([job])  # that copy's render is done before the copy is overwritten
+        state = self._render_states[k]
+        mujoco.mj_copyData(state, self.world.model, self.world.data)
+        nodes = [w.nodes_world for w in self.world.wires]
+        job = self._renderer.submit(self._render, state, nodes)
+        self._render_jobs[k] = job
+        return job
+
+    def _render(self, data: mujoco.MjData, wire_nodes_world: list[NDArray[np.float64]]) -> _RenderedAhead:
+        """The D455 image of ``data`` with the wires (on the render thread, with the twin camera made there)
+        and the key of the scene it drew."""
+        if self._twin is None:
+            self._twin = self.world.camera.twin()
+        raw = self.world.render_camera_raw(data, wire_nodes_world, camera=self._twin)
+        return raw, _scene_key(data, wire_nodes_world)
+
+    def _camera_frame(self) -> RgbdFrame | None:
+        """The D455 frame due at the snapshot's instant (else None): the image rendered ahead when it
+        drew the snapshot's scene, else rendered now from the snapshot; noise and pose drawn now."""
+        snap = self.snapshot
+        if not self.world.camera.due(snap.t_s):
+            return None
+        job, self._rendered_ahead = self._rendered_ahead, None
+        raw = None
+        if job is not None:
+            ahead = job.result()
+            if ahead[0].timestamp_s == float(snap.data.time):
+                key = _scene_key(snap.data, snap.wire_nodes_world)
+                if all(np.array_equal(a, b) for a, b in zip(ahead[1], key, strict=True)):
+                    raw = ahead[0]
+        if raw is None:
+            raw = self.world.render_camera_raw(snap.data, snap.wire_nodes_world)
+        else:
+            self.frames_rendered_ahead += 1
+        self._frame_read = True
+        return self.world.finish_camera_frame(raw, snap.T_world_cubix_true, snap.T_world_cubix_t265)
 
     def close(self) -> None:
         """Join the physics thread (the world then stands at the snapshot + one period); idempotent."""
@@ -131,6 +220,12 @@ class PipelinedSimRig:
             if self._executor is not None:
                 self._executor.shutdown(wait=True)
                 self._executor = None
+            if self._renderer is not None:
+                twin, self._twin = self._twin, None
+                if twin is not None:
+                    self._renderer.submit(twin.close).result()  # its GL context is current on that thread
+                self._renderer.shutdown(wait=True)
+                self._renderer = None
 
     # -------------------------------------------------------------------------------- the robot
     def T_world_cubix(self) -> NDArray[np.float64]:
@@ -157,6 +252,12 @@ class PipelinedSimRig:
         self.sync()
         self._pending.clear()
         self.world.safe_stop()
+
+
+def _scene_key(data: mujoco.MjData, wire_nodes_world: list[NDArray[np.float64]]) -> tuple[NDArray[np.float64], ...]:
+    """What a D455 render draws of a state: every geom's, camera's and light's pose and the wires' nodes."""
+    return (data.geom_xpos.copy(), data.geom_xmat.copy(), data.cam_xpos.copy(), data.cam_xmat.copy(),
+            data.light_xpos.copy(), data.light_xdir.copy(), *[np.array(n, dtype=np.float64) for n in wire_nodes_world])
 
 
 class SnapshotDroneLink:

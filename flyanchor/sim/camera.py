@@ -86,6 +86,25 @@ class RgbdFrame:
     intrinsics: CameraIntrinsics
 
 
+@dataclass(frozen=True)
+class RawRgbd:
+    """A D455 render before its noise (:meth:`D455Camera.render_raw`), for :meth:`D455Camera.finish`.
+
+    ``rgb`` (H, W, 3) uint8; ``z_m`` (H, W) float32 true z-depth [m]; ``hit`` (H, W) the pixels that
+    see something; ``edge`` (E,) flat indices of the depth-edge pixels (with edge dropout); ``n_hit``,
+    ``n_edge`` how many random draws the noise takes; ``timestamp_s`` [s]; ``T_world_camera`` (4, 4)
+    the true optical camera frame → world."""
+
+    rgb: NDArray[np.uint8]
+    z_m: NDArray[np.float32]
+    hit: NDArray[np.bool_]
+    edge: NDArray[np.int64]
+    n_hit: int
+    n_edge: int
+    timestamp_s: float
+    T_world_camera: NDArray[np.float64]
+
+
 def model_camera_intrinsics(model: mujoco.MjModel, camera_id: int, width: int, height: int) -> CameraIntrinsics:
     """Intrinsics [px] of what MuJoCo renders for camera ``camera_id`` into a ``width`` × ``height`` image."""
     w = check_int_at_least("width", width, 1)
@@ -248,6 +267,7 @@ class D455Camera:
         projection = getattr(model, "cam_projection", getattr(model, "cam_orthographic", None))
         if projection is not None and int(projection[self.camera_id]) != 0:
             raise ValueError(f"camera {camera_name!r} is orthographic; the D455 model needs a perspective camera")
+        self._geom_groups = tuple(geom_groups)
         self._rng = np.random.default_rng(seed)
         self._next_s = 0.0
         #: Optional callback that adds geoms to the scene after ``mjv_updateScene`` (e.g. the simulated
@@ -303,6 +323,13 @@ class D455Camera:
         cam = index.scenario.sensors.camera
         s = seed if seed is not None else (index.scenario.seed or 0)
         return cls(model, index.camera_name, cam.width_px, cam.height_px, cam.rate_hz, cam.depth, seed=s)
+
+    def twin(self) -> "D455Camera":
+        """Another camera of the same model, size, rate, noise and geom groups, with its own GL and
+        render contexts (current in the calling thread: make it there, render with it only there);
+        its :meth:`render_raw` equals this one's. Its own noise stream is not seeded for use."""
+        return D455Camera(self.model, self.camera_name, self.width, self.height, self.rate_hz, self.noise, seed=None,
+                          geom_groups=self._geom_groups)
 
     # -- rate ------------------------------------------------------------------------------------------
 
@@ -407,33 +434,48 @@ class D455Camera:
 
     def render(self, data: mujoco.MjData) -> RgbdFrame:
         """Render one aligned RGB-D frame at ``data.time`` (kinematics in ``data`` must be current):
-        one scene render, both buffers read back at once (see the module docstring)."""
+        one scene render, both buffers read back at once (see the module docstring); as
+        :meth:`finish` of :meth:`render_raw`."""
+        return self.finish(self.render_raw(data))
+
+    def render_raw(self, data: mujoco.MjData) -> RawRgbd:
+        """The deterministic part of :meth:`render` (the scene render, its read-back and the depth
+        buffer's conversion; no random draw, no change of this camera's state): what :meth:`finish`
+        — on this camera or on another one of the same model and settings — turns into the frame."""
         self._draw(data)
         mujoco.mjr_readPixels(self._rgb_gl, self._depth_gl, self._viewport, self._mjr_context)
         rgb = self._upright(self._rgb_gl)
-        depth = self._depth_from_buffer()
-        t = float(data.time)
-        self._next_s = (math.floor(t / self.period_s + 1e-9) + 1.0) * self.period_s
-        return RgbdFrame(rgb=rgb, depth_m=depth, timestamp_s=t,
-                         T_world_camera=T_world_camera_optical(self.model, data, self.camera_id), intrinsics=self.intrinsics)
-
-    def _depth_from_buffer(self) -> NDArray[np.float32]:
-        """The read-back depth buffer → measured depth (H, W) float32 [m]: compiled
-        (:func:`_depth_hit_edges`, :func:`_noisy_depth`) and equal to :meth:`_depth_from_buffer_reference`,
-        with the same random draws in the same order."""
         n = self.noise
-        if not n.enabled:
-            return self._depth_from_buffer_reference()
-        edges = n.edge_dropout_prob > 0.0
-        z, hit, edge, n_hit, n_edge = _depth_hit_edges(self._depth_gl, self._gl_context is not None, float(self._depth_c),
-                                                       float(self._depth_d), self._sky_z_m, np.float32(n.edge_jump_m), edges)
-        noise = self._rng.standard_normal(n_hit, dtype=np.float32)
-        edge_u = self._rng.random(n_edge) if edges else np.zeros(0)
-        return _noisy_depth(z, hit, noise, self._sigma_at_1m(), np.float32(n.min_range_m), np.float32(n.max_range_m), edge,
-                            edge_u, float(n.edge_dropout_prob))
+        if n.enabled:
+            edges = n.edge_dropout_prob > 0.0
+            z, hit, edge, n_hit, n_edge = _depth_hit_edges(self._depth_gl, self._gl_context is not None,
+                                                           float(self._depth_c), float(self._depth_d), self._sky_z_m,
+                                                           np.float32(n.edge_jump_m), edges)
+        else:
+            z = self._metric_depth()  # sky pixels hold the skybox's depth: masked out by ``hit``
+            hit, edge, n_hit, n_edge = z < self._sky_z_m, np.zeros(0, dtype=np.int64), 0, 0
+        return RawRgbd(rgb=rgb, z_m=z, hit=hit, edge=edge, n_hit=int(n_hit), n_edge=int(n_edge), timestamp_s=float(data.time),
+                       T_world_camera=T_world_camera_optical(self.model, data, self.camera_id))
+
+    def finish(self, raw: RawRgbd) -> RgbdFrame:
+        """The frame of a :meth:`render_raw` result: the D455 noise drawn from this camera's stream
+        (in the same order as :meth:`render`), and the next frame due one period after it."""
+        n = self.noise
+        if n.enabled:
+            noise = self._rng.standard_normal(raw.n_hit, dtype=np.float32)
+            edge_u = self._rng.random(raw.n_edge) if n.edge_dropout_prob > 0.0 else np.zeros(0)
+            depth = _noisy_depth(raw.z_m, raw.hit, noise, self._sigma_at_1m(), np.float32(n.min_range_m),
+                                 np.float32(n.max_range_m), raw.edge, edge_u, float(n.edge_dropout_prob))
+        else:
+            depth = self.add_depth_noise(raw.z_m, raw.hit)
+        t = raw.timestamp_s
+        self._next_s = (math.floor(t / self.period_s + 1e-9) + 1.0) * self.period_s
+        return RgbdFrame(rgb=raw.rgb, depth_m=depth, timestamp_s=t, T_world_camera=raw.T_world_camera,
+                         intrinsics=self.intrinsics)
 
     def _depth_from_buffer_reference(self) -> NDArray[np.float32]:
-        """Numpy reference of :meth:`_depth_from_buffer`: metric depth, the sky mask, :meth:`add_depth_noise`."""
+        """Numpy reference of the depth of :meth:`render` (the read-back buffer → :func:`_depth_hit_edges`,
+        :func:`_noisy_depth`): metric depth, the sky mask, :meth:`add_depth_noise`."""
         z = self._metric_depth()  # sky pixels hold the skybox's depth: masked out by ``hit``
         return self.add_depth_noise(z, z < self._sky_z_m)
 

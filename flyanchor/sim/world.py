@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from flyanchor.frames import invert_transform, make_transform  # noqa: E402
 from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
-from flyanchor.sim.camera import D455Camera, RgbdFrame  # noqa: E402
+from flyanchor.sim.camera import D455Camera, RawRgbd, RgbdFrame  # noqa: E402
 from flyanchor.sim.mjcf import (  # noqa: E402
     T_world_body,
     T_world_camera_optical,
@@ -407,14 +407,30 @@ class SimWorld:
         pose ``T_world_cubix_true`` (4, 4) in ``data`` (the head's kinematics)."""
         if not self.camera.due(t_s):
             return None
-        hook = self.camera.scene_hook
+        return self.finish_camera_frame(self.render_camera_raw(data, wire_nodes_world), T_world_cubix_true,
+                                        T_world_cubix_t265)
+
+    def render_camera_raw(self, data: mujoco.MjData, wire_nodes_world: list[NDArray[np.float64]],
+                          camera: D455Camera | None = None) -> RawRgbd:
+        """The deterministic part of :meth:`render_camera_frame` (:meth:`D455Camera.render_raw`, the
+        wires drawn): rendered by ``camera`` (default the world's D455; or its :meth:`D455Camera.twin`,
+        e.g. on another thread)."""
+        cam = self.camera if camera is None else camera
+        hook = cam.scene_hook
         if self.config.render_wires:
-            r, K = self.config.wire_render_radius_m, self.camera.intrinsics
-            self.camera.scene_hook = lambda scene: draw_wires(scene, wire_nodes_world, r, K)
+            r, K = self.config.wire_render_radius_m, cam.intrinsics
+            cam.scene_hook = lambda scene: draw_wires(scene, wire_nodes_world, r, K)
         try:
-            frame = self.camera.render(data)
+            return cam.render_raw(data)
         finally:
-            self.camera.scene_hook = hook
+            cam.scene_hook = hook
+
+    def finish_camera_frame(self, raw: RawRgbd, T_world_cubix_true: NDArray[np.float64],
+                            T_world_cubix_t265: Callable[[], NDArray[np.float64]]) -> RgbdFrame:
+        """The D455 frame of :meth:`render_camera_raw`'s ``raw``: the world camera's noise
+        (:meth:`D455Camera.finish`), and ``T_world_camera`` as CubiX knows it (see
+        :meth:`render_camera_frame`)."""
+        frame = self.camera.finish(raw)
         T_cubix_camera = invert_transform(T_world_cubix_true) @ frame.T_world_camera
         T_est = T_world_cubix_t265() @ T_cubix_camera
         return RgbdFrame(rgb=frame.rgb, depth_m=frame.depth_m, timestamp_s=frame.timestamp_s,
