@@ -310,29 +310,41 @@ def box_coverage(points_world: NDArray[np.float64], window: tuple[int, int, int,
 def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
                         config: RecognitionConfig, outside: tuple[list[NDArray[np.float64]], int] | None = None,
                         ) -> TargetObservation | Rejected:
-    """The ``"coverage"`` rule of the module docstring over ``seg.candidates`` (nearest first)."""
+    """The ``"coverage"`` rule of the module docstring over ``seg.candidates`` (nearest first): of the
+    plausible candidates, the nearest whose box coverage is within ``coverage_tolerance`` of the best.
+    A candidate's plausibility (its target frame and isolation) is worked out only when the rule needs
+    it: first down the candidates by coverage until one is plausible (that is the best), then along
+    them nearest first."""
     label = det.label
     x1, y1, x2, y2 = det.box_xyxy
     along_u = (x2 - x1) >= (y2 - y1)
-    plausible: list[tuple[float, TargetObservation]] = []
-    first_reason: Rejected | None = None
-    for pts in seg.candidates:
-        ob = _check_isolated(_plausible_frame(pts, label, intrinsics, T, config), pts, outside, intrinsics, T, config)
-        if isinstance(ob, Rejected):
-            first_reason = first_reason or ob
-            continue
-        plausible.append((box_coverage(pts, seg.window, along_u, intrinsics, T), ob))
-    if not plausible:
-        assert first_reason is not None  # segments without a reason have at least one candidate
-        if len(seg.candidates) > 1:
-            return Rejected(f"none of the {len(seg.candidates)} nearest clusters is a plausible target; nearest: "
-                            f"{first_reason.reason}", label, first_reason.n_points)
-        return first_reason
-    best = max(c for c, _ in plausible)
+    cands = seg.candidates
+    assert cands  # segments without a reason have at least one candidate
+    checked: dict[int, TargetObservation | Rejected] = {}
+
+    def check(i: int) -> TargetObservation | Rejected:
+        if i not in checked:
+            pts = cands[i]
+            checked[i] = _check_isolated(_plausible_frame(pts, label, intrinsics, T, config), pts, outside, intrinsics,
+                                         T, config)
+        return checked[i]
+
+    cover = [box_coverage(pts, seg.window, along_u, intrinsics, T) for pts in cands]
+    best = next((cover[i] for i in sorted(range(len(cands)), key=lambda i: -cover[i])
+                 if not isinstance(check(i), Rejected)), None)
+    if best is None:
+        nearest = check(0)
+        assert isinstance(nearest, Rejected)
+        if len(cands) > 1:
+            return Rejected(f"none of the {len(cands)} nearest clusters is a plausible target; nearest: "
+                            f"{nearest.reason}", label, nearest.n_points)
+        return nearest
     if best < config.min_box_coverage:
+        plausible = next(ob for i in range(len(cands)) if not isinstance(ob := check(i), Rejected))
         return Rejected(f"no plausible cluster spans the box: best coverage {best:.2f} < min_box_coverage="
-                        f"{config.min_box_coverage}", label, plausible[0][1].n_points)
-    return next(ob for c, ob in plausible if c >= best - config.coverage_tolerance)
+                        f"{config.min_box_coverage}", label, plausible.n_points)
+    return next(ob for i in range(len(cands))
+                if cover[i] >= best - config.coverage_tolerance and not isinstance(ob := check(i), Rejected))
 
 
 def _anchor_segments(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
