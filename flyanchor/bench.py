@@ -117,11 +117,12 @@ def _timed_loop(scenario: str, seed: int, sim_s: float, detector: Any | None, pa
         wall = time.perf_counter() - t0
         world.step_timing = None
         sim = n * rig.lookahead_steps * world.dt
+        ahead = float(rig.frames_rendered_ahead)
     finally:
         rig.close()
         world.close()
     out = {k: timing.get(k, 0.0) for k in SIM_STEP_PHASES}
-    out.update(wall=wall, sim=sim, wait=wait, render=render, detector=det, frames=float(frames))
+    out.update(wall=wall, sim=sim, wait=wait, render=render, detector=det, frames=float(frames), ahead=ahead)
     return out
 
 
@@ -146,7 +147,10 @@ def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3
       the Tello controllers (``drones``), the drone–wire force coupling (``coupling``), ``mj_step``
       (``mujoco``), wires + winches (``wires``), the T265 model (``sensors``), rendering (``render``),
       the detector (``detector``) and the rest (``rest``: snapshots, loop); ``sim_pipelined_ms_per_sim_s_<part>``:
-      the pipelined run's stack thread: waiting for the physics (``wait``), rendering, the detector;
+      the pipelined run's stack thread: waiting for the physics (``wait``), reading the frame
+      (``render``: waiting for the image rendered ahead on the render thread, the D455 noise; the
+      whole render for a frame not rendered ahead), the detector; ``sim_pipelined_frames_rendered_ahead``:
+      the fraction of its frames whose image had been rendered ahead;
     * ``sim_camera_rate_hz``: frames per simulated second; ``render_ms_median``: one 848×480 RGB-D
       frame (median of ``render_frames``, separate measurement); ``sim_detector_ms_per_frame``: the
       detector's mean wall time per frame in the pipelined loop.
@@ -186,6 +190,7 @@ def sim_benchmark(scenario: str = "four_frames", seed: int = 0, sim_s: float = 3
         out["sim_detector_ms_per_frame"] = float(np.median([1e3 * r["detector"] / max(r["frames"], 1.0) for r in pipe]))
         for k in ("wait", "render", "detector"):
             out[f"sim_pipelined_ms_per_sim_s_{k}"] = float(np.median([1e3 * r[k] / r["sim"] for r in pipe]))
+        out["sim_pipelined_frames_rendered_ahead"] = float(np.median([r["ahead"] / max(r["frames"], 1.0) for r in pipe]))
         ref = ser
     else:
         ref = plain

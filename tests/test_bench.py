@@ -23,6 +23,8 @@ def test_sim_benchmark_reports_both_loops_and_a_breakdown() -> None:
     assert total == pytest.approx(1e3 / out["sim_real_time_factor_yolo_serial"], rel=1e-9)
     assert out["sim_speedup_vs_serial"] == pytest.approx(out["sim_real_time_factor_yolo"] / out["sim_real_time_factor_yolo_serial"])
     assert all(out[f"sim_pipelined_ms_per_sim_s_{k}"] >= 0.0 for k in ("wait", "render", "detector"))
+    # 3 frames after the warm-up's read: the first rendered at the read, the next two ahead on the render thread
+    assert out["sim_pipelined_frames_rendered_ahead"] == pytest.approx(2.0 / 3.0)
 
 
 def test_sim_benchmark_without_detector_and_validation() -> None:
