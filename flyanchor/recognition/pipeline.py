@@ -232,10 +232,24 @@ def _outside_bands(depth: NDArray | None, depth_scale: float | None, det: Detect
 def connected_outside_fraction(points_world: NDArray[np.float64], outside_world: NDArray[np.float64], tol_m: float) -> float:
     """Fraction [-] of ``outside_world`` (M, 3) [m] within ``tol_m`` [m] of some point of ``points_world`` (N, 3)
     [m; same frame] (0 when there are none): how much of the surface just outside a box joins the cluster."""
-    if outside_world.shape[0] == 0 or points_world.shape[0] == 0:
-        return 0.0
-    d, _ = cKDTree(points_world).query(outside_world, k=1, distance_upper_bound=tol_m)
-    return float(np.count_nonzero(np.isfinite(d))) / float(outside_world.shape[0])
+    return connected_outside_fractions(points_world, [outside_world], tol_m)[0]
+
+
+def connected_outside_fractions(points_world: NDArray[np.float64], outside_world: Sequence[NDArray[np.float64]],
+                                tol_m: float) -> list[float]:
+    """:func:`connected_outside_fraction` of each of several point sets (M_k, 3) [m], with one KD-tree of
+    ``points_world`` (N, 3) [m; same frame]."""
+    if points_world.shape[0] == 0 or not any(o.shape[0] for o in outside_world):
+        return [0.0] * len(outside_world)
+    tree = cKDTree(points_world)
+    out = []
+    for o in outside_world:
+        if o.shape[0] == 0:
+            out.append(0.0)
+            continue
+        d, _ = tree.query(o, k=1, distance_upper_bound=tol_m)
+        out.append(float(np.count_nonzero(np.isfinite(d))) / float(o.shape[0]))
+    return out
 
 
 def _check_isolated(ob: TargetObservation | Rejected, pts: NDArray[np.float64],
@@ -253,7 +267,7 @@ def _check_isolated(ob: TargetObservation | Rejected, pts: NDArray[np.float64],
         return ob
     z = float(np.mean((pts - T[:3, 3]) @ T[:3, 2]))
     tol = config.cluster_tolerance_m + offset_px * intrinsics.pixel_footprint_m(max(z, 0.0))
-    fracs = [connected_outside_fraction(pts, b, tol) for b in bands]
+    fracs = connected_outside_fractions(pts, bands, tol)
     if min(fracs) > config.max_connected_outside_fraction:
         return Rejected(f"the surface continues past the box: {min(fracs):.2f} of the depth just outside each long side "
                         f"joins the cluster > max_connected_outside_fraction={config.max_connected_outside_fraction} "
