@@ -39,7 +39,6 @@ from typing import Any
 import numpy as np
 
 from flyanchor.frames import look_at_camera
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import shrink_box
 from flyanchor.recognition.clustering import voxel_downsample
 from flyanchor.recognition.detection import Detection
@@ -48,6 +47,7 @@ from flyanchor.recognition.pipeline import (
 )
 from flyanchor.recognition.segment import segment_boxes
 from flyanchor.recognition.target_frame import Rejected
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.synthetic.raycast import Box, Cylinder, Plane, Primitive, instance_bbox, render_depth
 from flyanchor.validate import check_int_at_least
 

@@ -19,8 +19,8 @@ from flyanchor.anchor_control.pid import PidConfig
 from flyanchor.config_loader import load_model
 from flyanchor.planner.tail_wind import TailWindConfig
 from flyanchor.planner.tying import TyingPlanConfig
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.pipeline import RecognitionConfig
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.targets.manager import TargetsConfig
 from flyanchor.targets.obstacle_map import ObstacleMapConfig
 from flyanchor.targets.poles import PolesConfig

@@ -13,7 +13,7 @@ from flyanchor.frames import look_at_camera  # noqa: E402
 from flyanchor.hardware.protocols import RgbdSource, check_rgbd_source  # noqa: E402
 from flyanchor.hardware.realsense import RealSenseD455Source, list_realsense_devices, write_recording  # noqa: E402
 from flyanchor.recognition import CameraIntrinsics, Detection, TargetObservation, recognise_targets  # noqa: E402
-from flyanchor.sim.camera import RgbdFrame  # noqa: E402
+from flyanchor.sensors import RgbdFrame  # noqa: E402
 from flyanchor.synthetic.raycast import Cylinder, Plane, instance_bbox, render_depth  # noqa: E402
 
 K = CameraIntrinsics.from_fov()  # 848 x 480, D455 field of view

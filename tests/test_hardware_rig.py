@@ -37,12 +37,12 @@ from flyanchor.hardware.backends import register_device_backend, unregister_devi
 from flyanchor.hardware.config import HardwareConfig, load_hardware_config
 from flyanchor.hardware.emulation import EmulatedTellos
 from flyanchor.hardware.mission import HardwareSetupError, run_hardware_mission
-from flyanchor.hardware.protocols import OdomReading, WinchState, check_winch_drive
+from flyanchor.hardware.protocols import check_winch_drive
 from flyanchor.hardware.rig import GuardedDroneLink, HardwareRig, ManualHelipads, StaticPose, T_cubix_camera_at, _sigint_deferred
 from flyanchor.mission.rig import head_angles_to
 from flyanchor.mission.runner import MissionConfig
 from flyanchor.recognition.detection import Detection
-from flyanchor.sim.camera import RgbdFrame
+from flyanchor.sensors import OdomReading, RgbdFrame, WinchState
 from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
 from flyanchor.synthetic.pointmass_drone import PointMassDroneParams
 from flyanchor.synthetic.raycast import Cylinder, Plane, Raycaster

@@ -17,8 +17,8 @@ import pytest
 from scipy.optimize import minimize
 
 from flyanchor.config import load_stack_config
-from flyanchor.hardware.protocols import WinchState
 from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
+from flyanchor.sensors import WinchState
 
 G = 9.80665
 K_N_PER_M = 4000.0  # wire stiffness (straight-line elastic)

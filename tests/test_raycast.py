@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from flyanchor.frames import look_at_camera, make_transform
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from scipy.spatial.transform import Rotation
 
 from flyanchor.synthetic.raycast import (

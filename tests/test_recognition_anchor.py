@@ -7,10 +7,10 @@ import pytest
 
 from flyanchor.frames import look_at_camera
 from flyanchor.recognition.anchor_observation import AnchorObservation, estimate_anchor_position
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.detection import Detection
 from flyanchor.recognition.pipeline import RecognitionConfig, recognise_anchors
 from flyanchor.recognition.target_frame import Rejected
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.synthetic.raycast import Box, Plane, instance_bbox, render_depth
 
 K = CameraIntrinsics.from_fov()

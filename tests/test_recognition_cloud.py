@@ -9,8 +9,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import make_transform
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import box_to_points, depth_to_points, shrink_box
+from flyanchor.sensors import CameraIntrinsics
 
 
 @pytest.fixture

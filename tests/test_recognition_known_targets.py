@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from flyanchor.frames import make_transform
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import RecognitionConfig, recognise_anchor_candidates, recognise_anchors
+from flyanchor.sensors import CameraIntrinsics
 
 K = CameraIntrinsics(width=160, height=120, fx=100.0, fy=100.0, cx=80.0, cy=60.0)
 BAR = KnownCapsule(np.array([-5.0, 0.0, 2.0]), np.array([5.0, 0.0, 2.0]), 0.02)  # along camera x, 2 m ahead

@@ -151,9 +151,9 @@ def test_batched_segmentation_equals_one_box_at_a_time(scene: dict, mode: str) -
 
 
 def test_target_box_touching_the_image_border_is_rejected_as_truncated() -> None:
-    from flyanchor.recognition.camera_model import CameraIntrinsics
     from flyanchor.recognition.pipeline import RecognitionConfig, recognise_targets
     from flyanchor.recognition.target_frame import Rejected
+    from flyanchor.sensors import CameraIntrinsics
 
     K = CameraIntrinsics.from_fov(160, 120, 87.0, 58.0)
     depth = np.full((120, 160), 2.0)

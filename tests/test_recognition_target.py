@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from flyanchor.frames import look_at_camera
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.detection import Detection
 from flyanchor.recognition.pipeline import RecognitionConfig, recognise_targets
 from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.synthetic.raycast import Cylinder, Plane, instance_bbox, render_depth
 
 K = CameraIntrinsics.from_fov()

@@ -15,7 +15,7 @@ import pytest
 from scipy import ndimage
 
 from flyanchor.frames import invert_transform, transform_points
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.sim.camera import D455Camera, measure_render_ms
 from flyanchor.sim.mjcf import CAMERA_GEOM_GROUPS, T_world_camera_optical, build_model, make_data
 from flyanchor.sim.scenario import DepthNoiseSpec, Scenario, load_scenario, resolve_scenario

@@ -7,7 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from flyanchor.frames import look_at_camera
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.synthetic.raycast import Cylinder, Plane, render_depth
 from flyanchor.targets import ObstacleMap, ObstacleMapConfig
 

@@ -22,13 +22,11 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.sim.camera import RgbdFrame
+from flyanchor.sensors import CameraIntrinsics, OdomReading, RgbdFrame, WinchState
 
 __all__ = [
     "ConformanceError",
@@ -57,29 +55,6 @@ class TakeoffRefused(DroneLinkError):
 
 class ConformanceError(AssertionError):
     """An implementation does not conform to its protocol; the message lists every problem found."""
-
-
-class OdomReading(NamedTuple):
-    """One odometry reading of a drone, in its odom frame (satisfies the EKF's ``OdometryLike``).
-
-    Unpacks as ``p_odom, v_odom, yaw_odom = link.odometry()``.
-    """
-
-    p_odom: NDArray[np.float64]
-    """Position (3,) [m; odom frame: x forward, y left, z up at take-off]."""
-    v_odom: NDArray[np.float64]
-    """Velocity (3,) [m/s; odom frame]."""
-    yaw_odom: float
-    """Yaw [rad; odom frame, counter-clockwise about +z]."""
-
-
-class WinchState(NamedTuple):
-    """One winch reading; unpacks as ``paid_out_m, tension_n = winch.read()``."""
-
-    paid_out_m: float
-    """Wire paid out from the drum [m]."""
-    tension_n: float
-    """Measured wire tension [N]."""
 
 
 _RC_CHANNELS = ("a (right)", "b (forward)", "c (up)", "d (clockwise yaw)")

@@ -38,8 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.sim.camera import RgbdFrame
+from flyanchor.sensors import CameraIntrinsics, RgbdFrame
 from flyanchor.validate import check_int_at_least, check_positive
 
 __all__ = ["NotStartedError", "RealSenseD455Source", "import_pyrealsense2", "list_realsense_devices", "write_recording"]

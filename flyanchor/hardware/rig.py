@@ -53,9 +53,10 @@ from flyanchor.anchor_control.pid import PidConfig
 from flyanchor.frames import make_transform
 from flyanchor.hardware.backends import make_device
 from flyanchor.hardware.config import HardwareConfig
-from flyanchor.hardware.protocols import DroneLink, DroneLinkError, OdomReading, RgbdSource, TakeoffRefused, WinchDrive, check_rc
+from flyanchor.hardware.protocols import DroneLink, DroneLinkError, RgbdSource, TakeoffRefused, WinchDrive, check_rc
 from flyanchor.hardware.winch import LimitedWinch, hold_all, make_winch_drives
 from flyanchor.mission.runner import PhaseFailure
+from flyanchor.sensors import OdomReading
 from flyanchor.validate import check_positive, check_transform
 
 __all__ = [

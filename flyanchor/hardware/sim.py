@@ -11,9 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
-from flyanchor.recognition.camera_model import CameraIntrinsics
-from flyanchor.sim.camera import RgbdFrame
+from flyanchor.hardware.protocols import TakeoffRefused, check_rc
+from flyanchor.sensors import CameraIntrinsics, OdomReading, RgbdFrame, WinchState
 from flyanchor.sim.world import SimWorld
 from flyanchor.validate import check_in_range
 

@@ -64,7 +64,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flyanchor.frames import wrap_angle
-from flyanchor.hardware.protocols import DroneLinkError, OdomReading, TakeoffRefused, check_rc
+from flyanchor.hardware.protocols import DroneLinkError, TakeoffRefused, check_rc
+from flyanchor.sensors import OdomReading
 from flyanchor.validate import check_in_range, check_positive
 
 __all__ = [

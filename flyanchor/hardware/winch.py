@@ -25,7 +25,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from flyanchor.hardware.protocols import WinchDrive, WinchState
+from flyanchor.hardware.protocols import WinchDrive
+from flyanchor.sensors import WinchState
 
 __all__ = [
     "CUBIX_MAX_LENGTH_M",

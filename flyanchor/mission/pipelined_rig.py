@@ -33,9 +33,10 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from flyanchor.hardware.protocols import OdomReading, TakeoffRefused, WinchState, check_rc
+from flyanchor.hardware.protocols import TakeoffRefused, check_rc
 from flyanchor.hardware.sim import SimRgbdSource
 from flyanchor.mission.rig import robot_geometry
+from flyanchor.sensors import OdomReading, WinchState
 from flyanchor.sim.mjcf import set_helipads
 from flyanchor.sim.snapshot import WorldSnapshot
 from flyanchor.sim.world import SimWorld

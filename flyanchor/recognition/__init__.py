@@ -2,7 +2,7 @@
 
 Pure numpy / scipy cores (no I/O, no global state):
 
-* :mod:`.camera_model` — :class:`CameraIntrinsics`.
+* :class:`CameraIntrinsics` — re-exported from :mod:`flyanchor.sensors`.
 * :mod:`.detection` — :class:`Detection`, :class:`Detector` protocol.
 * :mod:`.cloud` — depth / box → points.
 * :mod:`.clustering` — voxel downsampling, Euclidean clustering, nearest cluster.
@@ -14,13 +14,13 @@ Pure numpy / scipy cores (no I/O, no global state):
 """
 
 from flyanchor.recognition.anchor_observation import AnchorObservation, estimate_anchor_position
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import box_to_points, depth_to_points, shrink_box
 from flyanchor.recognition.clustering import euclidean_cluster_labels, euclidean_clusters, nearest_cluster, voxel_downsample
 from flyanchor.recognition.detection import Detection, Detector
 from flyanchor.recognition.pipeline import (RecognitionConfig, Recogniser, recognise_anchor_candidates, recognise_anchors,
                                             recognise_targets)
 from flyanchor.recognition.target_frame import Rejected, TargetObservation, estimate_target_frame
+from flyanchor.sensors import CameraIntrinsics
 
 __all__ = [
     "AnchorObservation", "CameraIntrinsics", "Detection", "Detector", "RecognitionConfig", "Recogniser", "Rejected",

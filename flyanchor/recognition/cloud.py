@@ -12,8 +12,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.detection import check_box
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.validate import check_in_range, check_positive, check_transform
 
 #: Slice bounds of an image region: (u0, v0, u1, v1) meaning ``image[v0:v1, u0:u1]``.

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.validate import check_in_range, check_positive, check_transform, check_vector
 
 

@@ -38,11 +38,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.spatial import cKDTree
 
 from flyanchor.recognition.anchor_observation import AnchorObservation, _estimate_anchor_position
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import backproject_window, check_depth_image
 from flyanchor.recognition.detection import Detection, check_box
 from flyanchor.recognition.segment import BoxSegment, start_segment_boxes
 from flyanchor.recognition.target_frame import UP_WORLD_UNIT, Rejected, TargetObservation, _estimate_target_frame
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.validate import check_positive, check_transform
 
 

@@ -20,9 +20,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import PixelWindow, backproject_window, shrink_box
 from flyanchor.recognition.clustering import _voxel_downsample, cluster_centroids, labels_from_pairs, neighbour_pairs
+from flyanchor.sensors import CameraIntrinsics
 
 #: Offset [m] between the clouds of different boxes in the shared voxel grid / k-d tree.
 _BOX_SEPARATION_M = 1.0e4

@@ -19,7 +19,7 @@ scenes) do not write depth, so depth sees through them. :meth:`D455Camera.render
 tests) still renders depth in segmentation mode, as ``mujoco.Renderer`` does.
 
 Frames and units: images are (H, W) row-major, pixel (v, u) = (row, column), OpenCV pixel-centre
-convention (see :mod:`flyanchor.recognition.camera_model`). ``depth_m`` is z-depth along the optical
+convention (see :mod:`flyanchor.sensors`). ``depth_m`` is z-depth along the optical
 axis [m], float32, 0 = invalid. MuJoCo's depth render is already z-depth (distance to the image
 plane, not ray length) — verified by the tests against a plane at a known distance.
 ``T_world_camera`` is the optical frame (x right, y down, z forward) in the world.
@@ -42,7 +42,6 @@ import os
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -51,7 +50,7 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
+from flyanchor.sensors import CameraIntrinsics, RgbdFrame  # noqa: E402
 from flyanchor.sim.mjcf import CAMERA_GEOM_GROUPS, D455_CAMERA_NAME, SceneIndex, T_world_camera_optical  # noqa: E402
 from flyanchor.sim.scenario import DepthNoiseSpec  # noqa: E402
 from flyanchor.synthetic.raycast import d455_depth_sigma  # noqa: E402
@@ -69,21 +68,6 @@ SKY_MARGIN = 1e-4
 FAR_FRACTION = 0.999
 #: Maximum number of geoms of the camera's scene (model geoms + the ``scene_hook``'s extra geoms).
 MAX_SCENE_GEOMS = 10000
-
-
-@dataclass(frozen=True)
-class RgbdFrame:
-    """One aligned D455 frame.
-
-    ``rgb`` (H, W, 3) uint8; ``depth_m`` (H, W) float32 z-depth [m], 0 = invalid; ``timestamp_s``
-    simulation time [s]; ``T_world_camera`` (4, 4) optical camera frame → world; ``intrinsics`` of
-    both images (they are aligned: same pixel grid)."""
-
-    rgb: NDArray[np.uint8]
-    depth_m: NDArray[np.float32]
-    timestamp_s: float
-    T_world_camera: NDArray[np.float64]
-    intrinsics: CameraIntrinsics
 
 
 def model_camera_intrinsics(model: mujoco.MjModel, camera_id: int, width: int, height: int) -> CameraIntrinsics:

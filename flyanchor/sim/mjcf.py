@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import make_transform
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.sim.scenario import HELIPAD_LAYOUT, CameraSpec, Scenario, resolve_scenario, target_capsules
 
 #: Geom groups.

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from flyanchor.sim.camera import RgbdFrame
+from flyanchor.sensors import RgbdFrame
 from flyanchor.sim.mjcf import T_world_body
 from flyanchor.sim.world import SimWorld, WinchReading, t265_reading
 

@@ -38,8 +38,8 @@ from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from flyanchor.frames import invert_transform, make_transform  # noqa: E402
-from flyanchor.recognition.camera_model import CameraIntrinsics  # noqa: E402
-from flyanchor.sim.camera import D455Camera, RgbdFrame  # noqa: E402
+from flyanchor.sensors import CameraIntrinsics, RgbdFrame  # noqa: E402
+from flyanchor.sim.camera import D455Camera  # noqa: E402
 from flyanchor.sim.mjcf import (  # noqa: E402
     T_world_body,
     T_world_camera_optical,

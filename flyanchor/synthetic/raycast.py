@@ -1,6 +1,6 @@
 """Analytic ray-cast depth renderer (pure numpy) with a RealSense-D455-like noise model.
 
-Rays go through pixel centres (OpenCV convention, see :mod:`flyanchor.recognition.camera_model`).
+Rays go through pixel centres (OpenCV convention, see :mod:`flyanchor.sensors`).
 Ray directions are scaled to unit z in the camera optical frame, so the ray parameter of a hit *is*
 its z-depth (the quantity a D455 reports), not the Euclidean ray length.
 
@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
+from flyanchor.sensors import CameraIntrinsics
 from flyanchor.validate import check_in_range, check_positive, check_transform, check_vector
 
 #: D455 stereo parameters used by the noise model.

@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from flyanchor.recognition.camera_model import CameraIntrinsics
 from flyanchor.recognition.cloud import check_depth_image, strided_depth_to_points
+from flyanchor.sensors import CameraIntrinsics
 
 __all__ = ["ObstacleMap", "ObstacleMapConfig"]
 

@@ -1,20 +1,42 @@
-"""Pinhole intrinsics of the RGB-D depth stream (optical frame: x right, y down, z forward).
+"""Sensor data types shared by the stack, the simulator and the hardware drivers.
 
-Pixel convention (OpenCV): the centre of pixel column ``u`` / row ``v`` (integer indices into the
-image array) has image coordinates ``(u, v)``, so a camera-frame point ``(x, y, z)`` projects to
-``u = fx·x/z + cx``, ``v = fy·y/z + cy``. Detection boxes elsewhere in this package use pixel-edge
-(slicing) coordinates ``(x1, y1, x2, y2)``: the box covers ``image[y1:y2, x1:x2]``.
+Importing this module loads numpy and pydantic only (no simulator, no device driver), so every layer
+can use it.
+
+* :class:`CameraIntrinsics` — pinhole intrinsics of the RGB-D depth stream;
+* :class:`RgbdFrame` — one aligned RGB-D frame (the D455 on CubiX's head, simulated or real);
+* :class:`OdomReading` — one odometry reading of a flying anchor in its odom frame;
+* :class:`WinchState` — one winch reading.
+
+Camera frames: optical (x right, y down, z forward). Pixel convention (OpenCV): the centre of pixel
+column ``u`` / row ``v`` (integer indices into the image array) has image coordinates ``(u, v)``, so a
+camera-frame point ``(x, y, z)`` projects to ``u = fx·x/z + cx``, ``v = fy·y/z + cy``. Detection boxes
+elsewhere in this package use pixel-edge (slicing) coordinates ``(x1, y1, x2, y2)``: the box covers
+``image[y1:y2, x1:x2]``.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from flyanchor.validate import check_in_range, check_int_at_least
+
+__all__ = [
+    "D455_HEIGHT",
+    "D455_HFOV_DEG",
+    "D455_VFOV_DEG",
+    "D455_WIDTH",
+    "CameraIntrinsics",
+    "OdomReading",
+    "RgbdFrame",
+    "WinchState",
+]
 
 #: RealSense D455 depth field of view [deg] (horizontal, vertical), from the datasheet (≈ 87° × 58°).
 D455_HFOV_DEG: float = 87.0
@@ -71,3 +93,41 @@ class CameraIntrinsics(BaseModel):
     def pixel_footprint_m(self, depth_m: float) -> float:
         """Lateral size [m] of one pixel (mean of x and y) at z-depth ``depth_m`` [m]."""
         return float(depth_m) * 0.5 * (1.0 / self.fx + 1.0 / self.fy)
+
+
+@dataclass(frozen=True)
+class RgbdFrame:
+    """One aligned D455 frame.
+
+    ``rgb`` (H, W, 3) uint8; ``depth_m`` (H, W) float32 z-depth [m], 0 = invalid; ``timestamp_s``
+    simulation time [s]; ``T_world_camera`` (4, 4) optical camera frame → world; ``intrinsics`` of
+    both images (they are aligned: same pixel grid)."""
+
+    rgb: NDArray[np.uint8]
+    depth_m: NDArray[np.float32]
+    timestamp_s: float
+    T_world_camera: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+
+
+class OdomReading(NamedTuple):
+    """One odometry reading of a drone, in its odom frame (satisfies the EKF's ``OdometryLike``).
+
+    Unpacks as ``p_odom, v_odom, yaw_odom = link.odometry()``.
+    """
+
+    p_odom: NDArray[np.float64]
+    """Position (3,) [m; odom frame: x forward, y left, z up at take-off]."""
+    v_odom: NDArray[np.float64]
+    """Velocity (3,) [m/s; odom frame]."""
+    yaw_odom: float
+    """Yaw [rad; odom frame, counter-clockwise about +z]."""
+
+
+class WinchState(NamedTuple):
+    """One winch reading; unpacks as ``paid_out_m, tension_n = winch.read()``."""
+
+    paid_out_m: float
+    """Wire paid out from the drum [m]."""
+    tension_n: float
+    """Measured wire tension [N]."""
