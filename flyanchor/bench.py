@@ -213,7 +213,8 @@ def stack_frame_benchmark(scenario: str = "four_frames", seed: int = 0, repeats:
     from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
     from flyanchor.anchor_control.pid import AnchorPid
     from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
-    from flyanchor.mission.rig import head_angles_to, robot_geometry
+    from flyanchor.mission.rig import head_angles_to
+    from flyanchor.mission.sim_rig import robot_geometry
     from flyanchor.planner.sequencer import WaypointSequencer
     from flyanchor.planner.tying import plan_tying_path_world
     from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets

@@ -254,8 +254,9 @@ def run_scan(scene: str, seed: int, detector: str, stack: StackConfig, *, spurio
     ``oracle``: an :class:`~flyanchor.detector.oracle.OracleConfig` (degraded boxes) for ``detector='oracle'``;
     ``false_boxes``: persistent false boxes added to every frame (:class:`_FalseBoxes`).
     """
-    from flyanchor.mission.rig import SimRig
-    from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
+    from flyanchor.mission.errors import PhaseFailure
+    from flyanchor.mission.runner import MissionConfig, MissionRunner
+    from flyanchor.mission.sim_rig import SimRig
     from flyanchor.sim.world import SimWorld
 
     wall0 = time.perf_counter()

@@ -19,9 +19,9 @@ from flyanchor.cli import build_parser, main
 from flyanchor.config_loader import ConfigError
 from flyanchor.hardware.cli import cmd_check_hardware
 from flyanchor.hardware.config import Geofence, GeofenceViolation, HardwareConfig, load_hardware_config
-from flyanchor.hardware.emulation import EmulatedTellos
 from flyanchor.hardware.safety import SafetyGuard, SafetyStop, check_geofence
 from flyanchor.hardware.tello import TelloLink
+from flyanchor.sim.emulation import EmulatedTellos
 from flyanchor.sim.tello import TelloParams
 from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
 

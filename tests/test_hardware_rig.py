@@ -33,16 +33,16 @@ from flyanchor.config import StackConfig
 from flyanchor.config_loader import ConfigError
 from flyanchor.demo.oracle import oracle_detections
 from flyanchor.demo.world import DemoWorld, DemoWorldConfig
-from flyanchor.hardware.backends import register_device_backend, unregister_device_backend
+from flyanchor.hardware.backends import ManualHelipads, StaticPose, register_device_backend, unregister_device_backend
 from flyanchor.hardware.config import HardwareConfig, load_hardware_config
-from flyanchor.hardware.emulation import EmulatedTellos
-from flyanchor.hardware.mission import HardwareSetupError, run_hardware_mission
 from flyanchor.hardware.protocols import check_winch_drive
-from flyanchor.hardware.rig import GuardedDroneLink, HardwareRig, ManualHelipads, StaticPose, T_cubix_camera_at, _sigint_deferred
+from flyanchor.mission.hardware_rig import GuardedDroneLink, HardwareRig, T_cubix_camera_at, _sigint_deferred
+from flyanchor.mission.hardware_run import HardwareSetupError, run_hardware_mission
 from flyanchor.mission.rig import head_angles_to
 from flyanchor.mission.runner import MissionConfig
 from flyanchor.recognition.detection import Detection
 from flyanchor.sensors import OdomReading, RgbdFrame, WinchState
+from flyanchor.sim.emulation import EmulatedTellos
 from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
 from flyanchor.synthetic.pointmass_drone import PointMassDroneParams
 from flyanchor.synthetic.raycast import Cylinder, Plane, Raycaster

@@ -23,8 +23,8 @@ from flyanchor.hardware import (
     check_winch_drive,
 )
 from flyanchor.hardware.config import HardwareConfig
-from flyanchor.hardware.sim import SimDroneLink, SimRgbdSource, SimWinchDrive
 from flyanchor.hardware.winch import make_winch_drive, make_winch_drives, register_winch_backend
+from flyanchor.sim.devices import SimDroneLink, SimRgbdSource, SimWinchDrive, make_sim_winch_drives
 from flyanchor.sim.world import SimWorld, SimWorldConfig
 
 
@@ -168,9 +168,11 @@ def _hw_config(backend: str, exits: int = 1) -> HardwareConfig:
 def test_winch_factory(world: SimWorld) -> None:
     with pytest.raises(ValueError, match="'cubix' is configured but no such winch back-end is installed.*README"):
         make_winch_drives(_hw_config("cubix"))
-    with pytest.raises(ValueError, match="needs a SimWorld"):
+    with pytest.raises(ValueError, match="needs a SimWorld.*make_sim_winch_drives"):
         make_winch_drives(_hw_config("sim"))
-    drives = make_winch_drives(_hw_config("sim"), world=world)
+    with pytest.raises(ValueError, match="must be 'sim'"):
+        make_sim_winch_drives(_hw_config("none"), world)
+    drives = make_sim_winch_drives(_hw_config("sim"), world)
     assert len(drives) == 1 and isinstance(drives[0], LimitedWinch)
     assert make_winch_drives(_hw_config("none")) == []
     register_winch_backend("testbench", lambda settings, i: FakeWinch())

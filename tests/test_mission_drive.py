@@ -17,7 +17,8 @@ import pytest
 from scipy.optimize import minimize
 
 from flyanchor.config import load_stack_config
-from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
+from flyanchor.mission.errors import PhaseFailure
+from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.sensors import WinchState
 
 G = 9.80665

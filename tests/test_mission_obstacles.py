@@ -9,7 +9,7 @@ import pytest
 
 from flyanchor.config import load_stack_config
 from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
-from flyanchor.mission.rig import SimRig
+from flyanchor.mission.sim_rig import SimRig
 from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.planner.tying import path_clearance_m
 from flyanchor.sim.scenario import load_scenario, target_capsules

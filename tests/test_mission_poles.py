@@ -10,7 +10,7 @@ import pytest
 
 from flyanchor.config import load_stack_config
 from flyanchor.detector.oracle import OracleDetector
-from flyanchor.mission.rig import SimRig
+from flyanchor.mission.sim_rig import SimRig
 from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.sim.scenario import load_scenario
 from flyanchor.sim.world import SimWorld

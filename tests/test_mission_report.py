@@ -28,7 +28,7 @@ from flyanchor.frames import distance_to_line
 from flyanchor.mission.figures import FIGURE_NAMES
 from flyanchor.mission.recorder import RecordingConfig
 from flyanchor.mission.report import check_report
-from flyanchor.mission.rig import SimRig
+from flyanchor.mission.sim_rig import SimRig
 from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.mission.simrun import run_simulated_mission
 from flyanchor.sim.world import SimWorld, SimWorldConfig

@@ -6,8 +6,9 @@ import pytest
 
 from flyanchor.config import StackConfig
 from flyanchor.detector.oracle import OracleDetector
-from flyanchor.mission.rig import SimRig
-from flyanchor.mission.runner import MissionConfig, MissionRunner, PhaseFailure
+from flyanchor.mission.errors import PhaseFailure
+from flyanchor.mission.runner import MissionConfig, MissionRunner
+from flyanchor.mission.sim_rig import SimRig
 from flyanchor.frames import distance_to_line
 from flyanchor.sim.world import SimWorld
 

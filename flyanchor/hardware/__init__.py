@@ -2,17 +2,21 @@
 typed protocols as the simulator.
 
 * :mod:`.protocols` — :class:`RgbdSource`, :class:`DroneLink`, :class:`WinchDrive` and their
-  conformance checks.
-* :mod:`.sim` — simulated implementations over :class:`~flyanchor.sim.world.SimWorld`.
+  conformance checks; :class:`PanTiltHead`, :class:`HelipadDrive`, :class:`PoseSource`.
 * :mod:`.realsense` — :class:`RealSenseD455Source` (pyrealsense2, live or recorded).
 * :mod:`.tello` — :class:`TelloLink` (DJITelloPy, station mode).
 * :mod:`.winch` — :class:`WinchLimits`, :class:`LimitedWinch`, the back-end factory.
 * :mod:`.config` — the hardware registry YAML (:class:`HardwareConfig`).
 * :mod:`.safety` — :class:`SafetyGuard`, geofence check.
 * :mod:`.cli` — ``flyanchor check-hardware CONFIG``.
-* :mod:`.rig` — :class:`HardwareRig`, the mission's ``Rig`` over these devices (imports the mission).
 * :mod:`.backends` — adapter points for CubiX's pan-tilt head, helipad drive and pose source.
-* :mod:`.mission` — ``flyanchor run --hardware CONFIG``: prompt, geofence, safe stop, report.
+
+The data the devices deliver (:class:`~flyanchor.sensors.RgbdFrame`, :class:`OdomReading`,
+:class:`WinchState`) is defined in :mod:`flyanchor.sensors`. This package imports neither the
+simulator nor the mission: the simulated devices are :mod:`flyanchor.sim.devices` (and
+:mod:`flyanchor.sim.emulation`, an emulated Tello swarm on loopback), the mission's rig over these
+devices is :mod:`flyanchor.mission.hardware_rig` and ``flyanchor run --hardware CONFIG`` is
+:mod:`flyanchor.mission.hardware_run`.
 
 pyrealsense2 and DJITelloPy are imported lazily, only by the real drivers.
 """

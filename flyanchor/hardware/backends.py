@@ -6,19 +6,19 @@ driver is plugged in the same way as a winch back-end (:mod:`flyanchor.hardware.
 ``factory(settings, config) -> device`` registered under a name, either in code with
 :func:`register_device_backend` or as an entry point of the driver's package in the group of its kind:
 
-============== ============================== ==================================================
-kind           entry-point group              device protocol (:mod:`flyanchor.hardware.rig`)
-============== ============================== ==================================================
-``head``        ``flyanchor.head_backends``     :class:`~flyanchor.hardware.rig.PanTiltHead`
-``helipad_drive`` ``flyanchor.helipad_backends`` :class:`~flyanchor.hardware.rig.HelipadDrive`
-``pose_source`` ``flyanchor.pose_backends``     :class:`~flyanchor.hardware.rig.PoseSource`
-============== ============================== ==================================================
+============== ============================== ========================================================
+kind           entry-point group              device protocol (:mod:`flyanchor.hardware.protocols`)
+============== ============================== ========================================================
+``head``        ``flyanchor.head_backends``     :class:`~flyanchor.hardware.protocols.PanTiltHead`
+``helipad_drive`` ``flyanchor.helipad_backends`` :class:`~flyanchor.hardware.protocols.HelipadDrive`
+``pose_source`` ``flyanchor.pose_backends``     :class:`~flyanchor.hardware.protocols.PoseSource`
+============== ============================== ========================================================
 
 ``settings`` is the config section of that kind (e.g. :class:`~flyanchor.hardware.config.HeadSettings`),
 ``config`` the whole :class:`~flyanchor.hardware.config.HardwareConfig`. The config names the back-end
 (``head.backend: cubix``); :func:`make_device` raises ``ValueError`` "no ... driver configured" when
 no such back-end is installed. The names ``manual`` (helipads) and ``static`` (pose) are built in
-(:class:`~flyanchor.hardware.rig.ManualHelipads`, :class:`~flyanchor.hardware.rig.StaticPose`).
+(:class:`ManualHelipads`, :class:`StaticPose` below).
 """
 
 from __future__ import annotations
@@ -27,8 +27,15 @@ from collections.abc import Callable
 from importlib import metadata
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
+from flyanchor.validate import check_transform
+
 __all__ = [
     "DEVICE_KINDS",
+    "ManualHelipads",
+    "StaticPose",
     "device_backends",
     "make_device",
     "register_device_backend",
@@ -97,3 +104,30 @@ def make_device(kind: str, settings: Any, config: Any) -> Any:
             f"flyanchor.hardware.backends.register_device_backend({kind!r}, {name!r}, factory) or the '{group}' "
             f"entry point; see flyanchor/hardware/README.md")
     return factories[name](settings, config)
+
+
+# ---------------------------------------------------------------------------------- built-in back-ends
+class StaticPose:
+    """:class:`~flyanchor.hardware.protocols.PoseSource` of a CubiX that stands still at ``T_world_cubix`` (4, 4) — valid until CubiX
+    moves (the mission's drive phase); the world frame is whatever this pose is given in."""
+
+    def __init__(self, T_world_cubix: NDArray[np.float64]) -> None:
+        self._T = check_transform("T_world_cubix", T_world_cubix).copy()
+
+    def T_world_cubix(self) -> NDArray[np.float64]:
+        """The fixed pose (4, 4) [world]."""
+        return self._T.copy()
+
+
+class ManualHelipads:
+    """:class:`~flyanchor.hardware.protocols.HelipadDrive` for helipads the operator unfolds by hand before confirming the mission:
+    nothing is actuated; :attr:`requests` records what the mission asked for (True = unfolded)."""
+
+    operator_action = "unfold the helipads by hand (helipad_drive: manual)"
+
+    def __init__(self) -> None:
+        self.requests: list[bool] = []
+
+    def set_unfolded(self, unfolded: bool) -> None:
+        """Record the request (the helipads are already unfolded by the operator)."""
+        self.requests.append(bool(unfolded))

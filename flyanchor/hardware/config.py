@@ -7,7 +7,7 @@ plus exactly one of ``quat_xyzw`` (scipy order, unit norm) or ``rpy_deg`` (roll,
 extrinsic x-y-z, i.e. ``Rotation.from_euler("xyz", rpy, degrees=True)``).
 
 The sections ``head``, ``helipad_drive`` and ``pose_source`` are optional here (``check-hardware``
-does not need them) and required by ``flyanchor run --hardware`` (:class:`flyanchor.hardware.rig.HardwareRig`).
+does not need them) and required by ``flyanchor run --hardware`` (:class:`flyanchor.mission.hardware_rig.HardwareRig`).
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ The mission talks to the robot only through three small protocols:
 * :class:`DroneLink` — one flying anchor (a Tello EDU), rc units only at this boundary;
 * :class:`WinchDrive` — one of CubiX's winches.
 
+CubiX's own body devices besides the winches have smaller protocols, made by the back-ends of
+:mod:`flyanchor.hardware.backends`: :class:`PanTiltHead`, :class:`HelipadDrive`, :class:`PoseSource`.
+
 Each protocol is ``runtime_checkable`` (``isinstance`` checks that the members exist) and comes with
 a *conformance check* (:func:`check_rgbd_source`, :func:`check_drone_link`,
 :func:`check_winch_drive`, or :func:`check_conformance` for any of them) that exercises an instance
@@ -25,6 +28,7 @@ import time
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flyanchor.sensors import CameraIntrinsics, OdomReading, RgbdFrame, WinchState
 
@@ -32,7 +36,10 @@ __all__ = [
     "ConformanceError",
     "DroneLink",
     "DroneLinkError",
+    "HelipadDrive",
     "OdomReading",
+    "PanTiltHead",
+    "PoseSource",
     "RgbdSource",
     "TakeoffRefused",
     "WinchDrive",
@@ -149,6 +156,32 @@ class WinchDrive(Protocol):
     def hold(self) -> None: ...
 
     def read(self) -> WinchState: ...
+
+
+# ---------------------------------------------------------------------------------- CubiX's body devices
+@runtime_checkable
+class PanTiltHead(Protocol):
+    """CubiX's pan-tilt head. ``point(pan_rad, tilt_rad)`` commands the servos [rad] (pan about CubiX z
+    from +x, tilt positive = looking up) and returns at once; ``angles()`` → ``(pan_rad, tilt_rad)``,
+    the measured angles if the head reports them, else the last commanded ones."""
+
+    def point(self, pan_rad: float, tilt_rad: float) -> None: ...
+
+    def angles(self) -> tuple[float, float]: ...
+
+
+@runtime_checkable
+class HelipadDrive(Protocol):
+    """What folds the helipads: ``set_unfolded(True)`` unfolds them (returns once commanded)."""
+
+    def set_unfolded(self, unfolded: bool) -> None: ...
+
+
+@runtime_checkable
+class PoseSource(Protocol):
+    """CubiX's pose: ``T_world_cubix()`` → (4, 4) body frame → world, the latest estimate."""
+
+    def T_world_cubix(self) -> NDArray[np.float64]: ...
 
 
 # ---------------------------------------------------------------------------------- conformance

@@ -9,7 +9,8 @@ anything reaches the motor:
   fault (:attr:`LimitedWinch.fault`) and refuse further winding (shortening) until
   :meth:`LimitedWinch.clear_fault`; paying out (which relieves the tension) and holding stay allowed.
 
-Back-ends (:func:`make_winch_drives`): ``sim`` (the simulator's winches, needs a ``SimWorld``), ``none``
+Back-ends (:func:`make_winch_drives`): ``sim`` (the simulator's winches, built by
+:func:`flyanchor.sim.devices.make_sim_winch_drives` over a ``SimWorld``), ``none``
 (no winches, e.g. a drones-only session), or a real back-end registered with
 :func:`register_winch_backend` or through the ``flyanchor.winch_backends`` entry-point group. CubiX's
 winch-module protocol is not public, so no real back-end ships with flyanchor; see
@@ -152,26 +153,22 @@ def winch_backends() -> dict[str, WinchFactory]:
     return found
 
 
-def make_winch_drives(config: Any, *, world: Any = None) -> list[LimitedWinch]:
+def make_winch_drives(config: Any) -> list[LimitedWinch]:
     """The limited winch drives of a hardware config (:class:`~flyanchor.hardware.config.HardwareConfig`),
     one per configured exit, in the order of ``config.winches.exits``.
 
-    ``backend: sim`` wraps ``world``'s winches (``world`` required); ``none`` returns []; any other
-    name must be a registered back-end, else ValueError explaining that none is installed.
+    ``none`` returns []; ``sim`` raises ValueError (the simulator's winches are built by
+    :func:`flyanchor.sim.devices.make_sim_winch_drives` over a ``SimWorld``); any other name must be a
+    registered back-end, else ValueError explaining that none is installed.
     """
-    from flyanchor.hardware.sim import SimWinchDrive
-
     w = config.winches
     limits = config.limits.winch
     backend = w.backend
     if backend == "none":
         return []
     if backend == "sim":
-        if world is None:
-            raise ValueError("winches.backend = 'sim' needs a SimWorld (make_winch_drives(config, world=...))")
-        if len(w.exits) > len(world.winches):
-            raise ValueError(f"winches.exits lists {len(w.exits)} exits but the simulated world has {len(world.winches)} winches")
-        return [LimitedWinch(SimWinchDrive(world, i), limits, e.name) for i, e in enumerate(w.exits)]
+        raise ValueError("winches.backend = 'sim' needs a SimWorld: build the simulator's winch drives with "
+                         "flyanchor.sim.devices.make_sim_winch_drives(config, world)")
     factories = winch_backends()
     if backend not in factories:
         raise ValueError(
@@ -196,12 +193,12 @@ def hold_all(winches: Sequence[WinchDrive]) -> list[str]:
     return errors
 
 
-def make_winch_drive(config: Any, index: int = 0, *, world: Any = None) -> LimitedWinch:
+def make_winch_drive(config: Any, index: int = 0) -> LimitedWinch:
     """The limited drive of winch exit ``index`` of a hardware config (see :func:`make_winch_drives`).
 
     ValueError when the back-end is ``none``, not installed, or ``index`` is not a configured exit.
     """
-    drives = make_winch_drives(config, world=world)
+    drives = make_winch_drives(config)
     if not drives:
         raise ValueError(f"winches.backend = {config.winches.backend!r}: no winch drives are configured")
     if not 0 <= index < len(drives):

@@ -78,7 +78,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.mission.progress import MissionProgress
 
     if getattr(args, "hardware", None) is not None:  # the mission on real devices: flyanchor.hardware.mission
-        from flyanchor.hardware.mission import cmd_run_hardware
+        from flyanchor.mission.hardware_run import cmd_run_hardware
 
         return cmd_run_hardware(args, console)
     if args.scene is None:

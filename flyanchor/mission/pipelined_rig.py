@@ -2,7 +2,7 @@
 
 :class:`PipelinedSimRig` is a :class:`~flyanchor.mission.rig.Rig` over a
 :class:`~flyanchor.sim.world.SimWorld`, lock-step in simulated time like
-:class:`~flyanchor.mission.rig.SimRig`, but pipelined as the real robot is: the stack's commands act
+:class:`~flyanchor.mission.sim_rig.SimRig`, but pipelined as the real robot is: the stack's commands act
 one control period (``period_s``, the stack's 1/30 s) after the sensor readings they were computed
 from — as on CubiX, where a D455 frame's transfer, the detector and the Tello's Wi-Fi link take about
 that long. So while the stack works on the readings of instant t (rendering and detecting the D455
@@ -34,9 +34,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flyanchor.hardware.protocols import TakeoffRefused, check_rc
-from flyanchor.hardware.sim import SimRgbdSource
-from flyanchor.mission.rig import robot_geometry
+from flyanchor.mission.sim_rig import robot_geometry
 from flyanchor.sensors import OdomReading, WinchState
+from flyanchor.sim.devices import SimRgbdSource
 from flyanchor.sim.mjcf import set_helipads
 from flyanchor.sim.snapshot import WorldSnapshot
 from flyanchor.sim.world import SimWorld

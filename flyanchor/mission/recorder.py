@@ -1,7 +1,7 @@
 """Observe a simulated mission (never part of the stack): a trace for the figures and an MCAP recording.
 
 :class:`MissionRecorder` watches a :class:`~flyanchor.mission.runner.MissionRunner` on a
-:class:`~flyanchor.mission.rig.SimRig` from the outside:
+:class:`~flyanchor.mission.sim_rig.SimRig` from the outside:
 
 * :meth:`MissionRecorder.attach` wraps the rig's camera (:class:`TappedCamera`) and the runner's
   detector (:class:`TappedDetector`) so it sees every frame the stack reads and every set of boxes it

@@ -4,8 +4,9 @@ parallel) → tension → drive → land, on any :class:`~flyanchor.mission.rig.
 The stack runs exactly as in :mod:`flyanchor.demo.mission` (recognition, targets manager, planner,
 EKF, sequencer, PID), but against devices: RGB-D frames and a detector, drone links, winches, the
 pan-tilt head and CubiX's V-SLAM pose. Every phase has a timeout; any failure raises
-:class:`PhaseFailure` and the runner leaves the robot safe (drones land, winches hold). The runner
-never reads simulator truth; :mod:`flyanchor.mission.score` scores a finished run against it.
+:class:`~flyanchor.mission.errors.PhaseFailure` and the runner leaves the robot safe (drones land,
+winches hold). The runner never reads simulator truth and imports no simulator module;
+:mod:`flyanchor.mission.score` scores a finished run against it.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
 from flyanchor.frames import invert_transform
+from flyanchor.mission.errors import PhaseFailure
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
@@ -98,14 +100,6 @@ def default_scan_aims(n_drones: int) -> list[tuple[float, float, float]]:
 def load_mission_config(path: str | Path) -> MissionConfig:
     """Load and validate a mission config YAML (:class:`MissionConfig`); errors name the file, field and value."""
     return load_model(path, MissionConfig)
-
-
-class PhaseFailure(RuntimeError):
-    """A phase failed; ``phase``, ``anchor`` and ``reason`` go into the report."""
-
-    def __init__(self, phase: str, anchor: int | None, reason: str) -> None:
-        super().__init__(f"{phase} (anchor {anchor}): {reason}")
-        self.phase, self.anchor, self.reason = phase, anchor, reason
 
 
 @dataclass

@@ -2,7 +2,7 @@
 write the outputs (``report.json``, trajectory figures, MCAP recording, trace).
 
 :func:`run_simulated_mission` is what ``flyanchor run`` and ``flyanchor eval`` call. The link is
-``sim`` (:class:`~flyanchor.mission.rig.SimRig`: in-process, lock-step simulated time,
+``sim`` (:class:`~flyanchor.mission.sim_rig.SimRig`: in-process, lock-step simulated time,
 deterministic per seed) or ``udp`` (:class:`~flyanchor.mission.udp_rig.UdpSimRig`: every drone
 flown through DJITelloPy and the real :class:`~flyanchor.hardware.tello.TelloLink` over loopback
 UDP to the project's Tello SDK 2.0 emulator at ``127.0.0.2``, ``127.0.0.3``, … with the state on a
@@ -39,7 +39,7 @@ DetectorSpec = Union[str, Path, Callable[[Any], Any]]
 LINK_CHOICES: tuple[str, ...] = ("sim", "udp")
 
 #: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``lockstep``
-#: (default): commands act at once, the physics waits for the stack (:class:`~flyanchor.mission.rig.SimRig`);
+#: (default): commands act at once, the physics waits for the stack (:class:`~flyanchor.mission.sim_rig.SimRig`);
 #: ``pipelined``: the stack's commands act one control period after the readings they follow and the
 #: physics of that period runs on a second thread beside the stack
 #: (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`); ``pipelined-serial``: the same run with
@@ -73,7 +73,7 @@ def _build_rig(world: Any, link: str, sim_loop: str, period_s: float) -> Any:
 
         return UdpSimRig(world)
     if sim_loop == "lockstep":
-        from flyanchor.mission.rig import SimRig
+        from flyanchor.mission.sim_rig import SimRig
 
         return SimRig(world)
     from flyanchor.mission.pipelined_rig import PipelinedSimRig

@@ -1,6 +1,6 @@
 """The simulated rig with every drone flown over UDP: DJITelloPy (unmodified) and the Tello SDK 2.0 emulator.
 
-:class:`UdpSimRig` is :class:`~flyanchor.mission.rig.SimRig` (camera, winches, head, helipads and
+:class:`UdpSimRig` is :class:`~flyanchor.mission.sim_rig.SimRig` (camera, winches, head, helipads and
 CubiX's pose straight from the :class:`~flyanchor.sim.world.SimWorld`, in process) except for its
 ``drones``: each is a :class:`~flyanchor.hardware.tello.TelloLink` — the real drone link, through
 DJITelloPy's client socket and the link's own state listener — connected over loopback to a
@@ -54,7 +54,7 @@ from typing import Any
 
 from flyanchor.hardware.protocols import check_rc
 from flyanchor.hardware.tello import TelloLink, ensure_djitellopy_client
-from flyanchor.mission.rig import SimRig
+from flyanchor.mission.sim_rig import SimRig
 from flyanchor.sim.tello_sdk import TelloSdkServer
 from flyanchor.sim.world import SimWorld
 from flyanchor.validate import check_positive

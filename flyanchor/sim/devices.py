@@ -1,5 +1,5 @@
-"""Simulated implementations of the device protocols: thin adapters over :class:`SimWorld`'s
-stack-facing sensors and commands (never its truth).
+"""Simulated implementations of the device protocols (:mod:`flyanchor.hardware.protocols`): thin
+adapters over :class:`SimWorld`'s stack-facing sensors and commands (never its truth).
 
 The caller steps the world (``world.step()`` / ``world.advance()``); these adapters never block
 waiting for simulated time, so ``SimDroneLink.takeoff()`` returns as soon as the drone accepted it.
@@ -8,15 +8,17 @@ waiting for simulated time, so ``SimDroneLink.takeoff()`` returns as soon as the
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from flyanchor.hardware.protocols import TakeoffRefused, check_rc
+from flyanchor.hardware.winch import LimitedWinch
 from flyanchor.sensors import CameraIntrinsics, OdomReading, RgbdFrame, WinchState
 from flyanchor.sim.world import SimWorld
 from flyanchor.validate import check_in_range
 
-__all__ = ["SimDroneLink", "SimRgbdSource", "SimWinchDrive"]
+__all__ = ["SimDroneLink", "SimRgbdSource", "SimWinchDrive", "make_sim_winch_drives"]
 
 
 class SimRgbdSource:
@@ -146,3 +148,18 @@ class SimWinchDrive:
         """(paid_out_m [m], tension_n [N])."""
         r = self.world.winch_reading(self.index)
         return WinchState(float(r.paid_out_m), float(r.tension_n))
+
+
+def make_sim_winch_drives(config: Any, world: SimWorld) -> list[LimitedWinch]:
+    """The limited winch drives of a hardware config (:class:`~flyanchor.hardware.config.HardwareConfig`)
+    whose ``winches.backend`` is ``sim``: ``world``'s winches, one per configured exit, in the order of
+    ``config.winches.exits``, each wrapped in :class:`~flyanchor.hardware.winch.LimitedWinch`.
+
+    ValueError for another back-end or more exits than the world has winches.
+    """
+    w = config.winches
+    if w.backend != "sim":
+        raise ValueError(f"winches.backend must be 'sim' for the simulator's winches, got {w.backend!r}")
+    if len(w.exits) > len(world.winches):
+        raise ValueError(f"winches.exits lists {len(w.exits)} exits but the simulated world has {len(world.winches)} winches")
+    return [LimitedWinch(SimWinchDrive(world, i), config.limits.winch, e.name) for i, e in enumerate(w.exits)]

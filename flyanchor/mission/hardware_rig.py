@@ -14,10 +14,12 @@ Devices
 * winches — one :class:`~flyanchor.hardware.winch.LimitedWinch` per drone (its ``winch_exit``), from the
   configured back-end; CubiX's winch protocol is not public, so without an installed back-end the rig
   refuses with "no winch driver configured".
-* pan-tilt head, helipad drive, pose source — the small protocols :class:`PanTiltHead`,
-  :class:`HelipadDrive`, :class:`PoseSource` below, made by the back-ends the config names
-  (:mod:`flyanchor.hardware.backends`); built in: ``helipad_drive: manual`` (:class:`ManualHelipads`)
-  and ``pose_source: static`` (:class:`StaticPose`). Tests and integrators may inject any of them.
+* pan-tilt head, helipad drive, pose source — the small protocols
+  :class:`~flyanchor.hardware.protocols.PanTiltHead`, :class:`~flyanchor.hardware.protocols.HelipadDrive`,
+  :class:`~flyanchor.hardware.protocols.PoseSource`, made by the back-ends the config names
+  (:mod:`flyanchor.hardware.backends`); built in: ``helipad_drive: manual``
+  (:class:`~flyanchor.hardware.backends.ManualHelipads`) and ``pose_source: static``
+  (:class:`~flyanchor.hardware.backends.StaticPose`). Tests and integrators may inject any of them.
 
 Geometry (all from the config, CubiX body frame): ``T_cubix_init(i)`` = pose of drone i's helipad,
 ``p_cubix_exit(i)`` = its winch exit, ``p_cubix_head()`` = ``head.pivot_xyz``.
@@ -43,7 +45,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,11 +53,12 @@ from scipy.spatial.transform import Rotation
 
 from flyanchor.anchor_control.pid import PidConfig
 from flyanchor.frames import make_transform
-from flyanchor.hardware.backends import make_device
+from flyanchor.hardware.backends import ManualHelipads, StaticPose, make_device
 from flyanchor.hardware.config import HardwareConfig
-from flyanchor.hardware.protocols import DroneLink, DroneLinkError, RgbdSource, TakeoffRefused, WinchDrive, check_rc
+from flyanchor.hardware.protocols import (DroneLink, DroneLinkError, HelipadDrive, PanTiltHead, PoseSource, RgbdSource,
+                                          TakeoffRefused, WinchDrive, check_rc)
 from flyanchor.hardware.winch import LimitedWinch, hold_all, make_winch_drives
-from flyanchor.mission.runner import PhaseFailure
+from flyanchor.mission.errors import PhaseFailure
 from flyanchor.sensors import OdomReading
 from flyanchor.validate import check_positive, check_transform
 
@@ -63,11 +66,6 @@ __all__ = [
     "GuardedDroneLink",
     "SafetyAbort",
     "HardwareRig",
-    "HelipadDrive",
-    "ManualHelipads",
-    "PanTiltHead",
-    "PoseSource",
-    "StaticPose",
     "T_cubix_camera_at",
     "rc_limits_from_config",
 ]
@@ -78,65 +76,13 @@ LOG = logging.getLogger(__name__)
 class SafetyAbort(RuntimeError):
     """A safety check stopped the mission (``phase`` "geofence" or "link", ``anchor`` index, ``reason``).
 
-    Deliberately not a :class:`~flyanchor.mission.runner.PhaseFailure`: it leaves the runner through its
+    Deliberately not a :class:`~flyanchor.mission.errors.PhaseFailure`: it leaves the runner through its
     ``finally`` (safe stop) without any phase reinterpreting it, and
-    :func:`flyanchor.hardware.mission.run_hardware_mission` reports it as the run's failure."""
+    :func:`flyanchor.mission.hardware_run.run_hardware_mission` reports it as the run's failure."""
 
     def __init__(self, phase: str, anchor: int | None, reason: str) -> None:
         super().__init__(f"{phase} (anchor {anchor}): {reason}")
         self.phase, self.anchor, self.reason = phase, anchor, reason
-
-
-# ---------------------------------------------------------------------------------- device protocols
-@runtime_checkable
-class PanTiltHead(Protocol):
-    """CubiX's pan-tilt head. ``point(pan_rad, tilt_rad)`` commands the servos [rad] (pan about CubiX z
-    from +x, tilt positive = looking up) and returns at once; ``angles()`` → ``(pan_rad, tilt_rad)``,
-    the measured angles if the head reports them, else the last commanded ones."""
-
-    def point(self, pan_rad: float, tilt_rad: float) -> None: ...
-
-    def angles(self) -> tuple[float, float]: ...
-
-
-@runtime_checkable
-class HelipadDrive(Protocol):
-    """What folds the helipads: ``set_unfolded(True)`` unfolds them (returns once commanded)."""
-
-    def set_unfolded(self, unfolded: bool) -> None: ...
-
-
-@runtime_checkable
-class PoseSource(Protocol):
-    """CubiX's pose: ``T_world_cubix()`` → (4, 4) body frame → world, the latest estimate."""
-
-    def T_world_cubix(self) -> NDArray[np.float64]: ...
-
-
-class StaticPose:
-    """:class:`PoseSource` of a CubiX that stands still at ``T_world_cubix`` (4, 4) — valid until CubiX
-    moves (the mission's drive phase); the world frame is whatever this pose is given in."""
-
-    def __init__(self, T_world_cubix: NDArray[np.float64]) -> None:
-        self._T = check_transform("T_world_cubix", T_world_cubix).copy()
-
-    def T_world_cubix(self) -> NDArray[np.float64]:
-        """The fixed pose (4, 4) [world]."""
-        return self._T.copy()
-
-
-class ManualHelipads:
-    """:class:`HelipadDrive` for helipads the operator unfolds by hand before confirming the mission:
-    nothing is actuated; :attr:`requests` records what the mission asked for (True = unfolded)."""
-
-    operator_action = "unfold the helipads by hand (helipad_drive: manual)"
-
-    def __init__(self) -> None:
-        self.requests: list[bool] = []
-
-    def set_unfolded(self, unfolded: bool) -> None:
-        """Record the request (the helipads are already unfolded by the operator)."""
-        self.requests.append(bool(unfolded))
 
 
 def T_cubix_camera_at(T_cubix_camera0: NDArray[np.float64], p_cubix_pivot: NDArray[np.float64],
@@ -180,7 +126,7 @@ class GuardedDroneLink:
     * take-off bookkeeping: :attr:`airborne` is True from the moment a take-off is attempted until a
       landing is acknowledged or the motors are cut, so :meth:`HardwareRig.safe_stop` also lands a drone
       whose take-off was interrupted; :attr:`T_world_init` (4, 4) is its helipad frame at take-off;
-    * take-off errors as :class:`~flyanchor.mission.runner.PhaseFailure` ("takeoff", index, reason).
+    * take-off errors as :class:`~flyanchor.mission.errors.PhaseFailure` ("takeoff", index, reason).
     """
 
     def __init__(self, inner: DroneLink, index: int, *, T_world_init: Callable[[], NDArray[np.float64]],

@@ -5,7 +5,7 @@ Sequence (:func:`run_hardware_mission`):
 
 1. validate the registry (:func:`~flyanchor.hardware.config.load_hardware_config`), the stack config and
    the detector (a YOLO ONNX model: the oracle exists only in the simulator);
-2. build the :class:`~flyanchor.hardware.rig.HardwareRig` — config problems (a missing section, no
+2. build the :class:`~flyanchor.mission.hardware_rig.HardwareRig` — config problems (a missing section, no
    winch / head driver configured, a helipad outside the geofence) stop here, naming the field;
 3. inside a :class:`~flyanchor.hardware.safety.SafetyGuard` (SIGTERM → SafetyStop): reach the devices
    (connect the drones, start the camera, read the winches — nothing moves), preflight (battery, winch
@@ -13,7 +13,7 @@ Sequence (:func:`run_hardware_mission`):
    has moved and the run ends;
 4. run the mission with extra safety checks on the rig: every airborne drone's dead-reckoned position,
    every anchor's fused estimate and every planned waypoint must lie inside ``limits.geofence_world``
-   (else :class:`~flyanchor.hardware.rig.SafetyAbort`: the mission stops, every drone lands, the report's
+   (else :class:`~flyanchor.mission.hardware_rig.SafetyAbort`: the mission stops, every drone lands, the report's
    failure is ``{"phase": "geofence", "anchor": i, "reason": ..., "during": <mission phase>}``);
 5. whatever happens — a failed phase, a geofence abort, Ctrl-C, any exception — every drone lands and
    every winch holds (runner, rig and guard each make sure), the telemetry recording is flushed and
@@ -123,9 +123,9 @@ class TelemetryRecorder:
 
 # ---------------------------------------------------------------------------------- mission guards
 def mission_geofence_guard(runner: Any, geofence: Geofence) -> Callable[[], None]:
-    """A rig guard: raises :class:`~flyanchor.hardware.rig.SafetyAbort` ("geofence", anchor, reason) when a
+    """A rig guard: raises :class:`~flyanchor.mission.hardware_rig.SafetyAbort` ("geofence", anchor, reason) when a
     planned waypoint [m; world] or a flying anchor's fused EKF estimate [m; world] lies outside ``geofence``."""
-    from flyanchor.hardware.rig import SafetyAbort
+    from flyanchor.mission.hardware_rig import SafetyAbort
 
     checked: set[int] = set()
 
@@ -200,7 +200,7 @@ def run_hardware_mission(config_path: str | Path, *, out_dir: str | Path = "out/
     ``detector``: ``"yolo"`` (the shipped model), a YOLO ONNX path or a Detector object; ``stack_config``: stack YAML (None = default);
     ``yes``: skip the prompt; ``confirm(prompt) -> answer`` asks the operator ("y"/"yes" starts; EOF
     declines), ``show`` prints the summary; ``mission``: a :class:`~flyanchor.mission.runner.MissionConfig`
-    (None = defaults); ``rig_options``: keyword arguments for :class:`~flyanchor.hardware.rig.HardwareRig`
+    (None = defaults); ``rig_options``: keyword arguments for :class:`~flyanchor.mission.hardware_rig.HardwareRig`
     (device injection, clock).
 
     Raises :class:`~flyanchor.config_loader.ConfigError` for an invalid registry / stack file,
@@ -211,7 +211,7 @@ def run_hardware_mission(config_path: str | Path, *, out_dir: str | Path = "out/
     """
     from flyanchor.config import load_stack_config
     from flyanchor.hardware.protocols import DroneLinkError
-    from flyanchor.hardware.rig import HardwareRig, SafetyAbort
+    from flyanchor.mission.hardware_rig import HardwareRig, SafetyAbort
     from flyanchor.hardware.safety import SafetyGuard
     from flyanchor.mission.runner import MissionConfig, MissionRunner
 
