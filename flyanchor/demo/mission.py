@@ -203,8 +203,7 @@ class DemoMission:
                 if d.label in ("bar", "branch")]
         for ob in recognise_targets(frame.depth_m, dets, self.K, T, self.stack.recognition):
             if isinstance(ob, RecognisedTarget):
-                self.targets.observe(TargetObservation(ob.p_world, ob.q_world_xyzw, label=ob.label,
-                                                       diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m))
+                self.targets.observe(TargetObservation.from_recognised(ob))
         dt_frame = 1.0 / self.stack.camera.rate_hz
         self.targets.predict(dt_frame)
         self.t += dt_frame

@@ -354,8 +354,7 @@ class MissionRunner:
             dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
             for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
                 if isinstance(ob, RecognisedTarget):
-                    self.targets.observe(TargetObservation(ob.p_world, ob.q_world_xyzw, label=ob.label,
-                                                           diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m))
+                    self.targets.observe(TargetObservation.from_recognised(ob))
             self.targets.predict(self.dt)
 
     def _usable_targets(self) -> list:

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -154,6 +154,13 @@ class TargetObservation:
             object.__setattr__(
                 self, "visible_length_m", check_positive("visible_length_m", self.visible_length_m, allow_zero=True)
             )
+
+    @classmethod
+    def from_recognised(cls, ob: Any) -> TargetObservation:
+        """The manager's observation of a recognised target frame
+        (:class:`flyanchor.recognition.target_frame.TargetObservation`): its origin, orientation, label,
+        diameter and visible length."""
+        return cls(ob.p_world, ob.q_world_xyzw, label=ob.label, diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m)
 
 
 @dataclass(frozen=True)
