@@ -5,7 +5,7 @@ simulated time, and :func:`robot_geometry`, the robot's own CAD read from the si
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -20,7 +20,7 @@ __all__ = ["SimRig", "robot_geometry"]
 
 
 class SimRig:
-    """:class:`Rig` over a :class:`SimWorld` (lock-step: :meth:`wait` advances the physics)."""
+    """:class:`~flyanchor.mission.rig.Rig` over a :class:`SimWorld` (lock-step: :meth:`wait` advances the physics)."""
 
     def __init__(self, world: SimWorld) -> None:
         self.world = world
