@@ -77,8 +77,8 @@ def _print_report(report: dict[str, Any], out: Path, console: Console) -> None:
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.mission.progress import MissionProgress
 
-    if getattr(args, "hardware", None) is not None:  # the mission on real devices: flyanchor.hardware.mission
-        from flyanchor.hardware.mission import cmd_run_hardware
+    if getattr(args, "hardware", None) is not None:  # the mission on real devices: flyanchor.mission.hardware_run
+        from flyanchor.mission.hardware_run import cmd_run_hardware
 
         return cmd_run_hardware(args, console)
     if args.scene is None:
