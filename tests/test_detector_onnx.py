@@ -15,6 +15,7 @@ from flyanchor.recognition.detection import Detection, Detector
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SAMPLES = MODELS / "samples"
 MODEL = default_model_path()
+RECT_MODEL = MODELS / "flyanchor_yolo11n_320x192.onnx"
 SAMPLE_IMAGES = sorted(p for p in (SAMPLES / "images" / "test").iterdir() if p.suffix in (".jpg", ".png")) if (SAMPLES / "images" / "test").is_dir() else []
 #: Labelled objects smaller than this (shorter box side, render pixels) are not required to be found.
 MIN_REQUIRED_SIDE_PX = 12.0
@@ -112,3 +113,29 @@ def test_threads_that_sleep_between_operators_give_the_same_boxes(detector: Yolo
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
         assert len(a[0]) > 0
+
+
+def test_the_rectangular_model_finds_the_square_models_boxes(detector: YoloOnnxDetector) -> None:
+    """``models/flyanchor_yolo11n_320x192.onnx`` (the shipped network with the letterbox padding cut off,
+    ``scripts/rect_model.py``) takes the image at the same scale and finds the same boxes: every box
+    scoring ≥ 0.4 in one has a box of the same class in the other with IoU ≥ 0.95 (≥ 0.85 for a box
+    touching the image's top or bottom edge, where the cut-off padding was) and a score within 0.1."""
+    rect = YoloOnnxDetector(RECT_MODEL, score_threshold=0.25, iou_threshold=0.45)
+    assert rect.names == detector.names and rect.input_size == 320 and rect.input_hw == (192, 320)
+    assert detector.input_hw == (320, 320)
+    matched = 0
+    for path in SAMPLE_IMAGES:
+        rgb = load_image(path)
+        dets = {"square": detector.detect(rgb), "rect": rect.detect(rgb)}
+        for a, b in (("square", "rect"), ("rect", "square")):
+            for d in dets[a]:
+                if d.score < 0.4:
+                    continue
+                same = [e for e in dets[b] if e.label == d.label]
+                assert same, (path.name, a, d)
+                iou = box_iou(np.array([d.box_xyxy]), np.array([e.box_xyxy for e in same]))[0]
+                k = int(np.argmax(iou))
+                edge = d.box_xyxy[1] < 2.0 or d.box_xyxy[3] > rgb.shape[0] - 2.0
+                assert iou[k] >= (0.85 if edge else 0.95) and abs(same[k].score - d.score) <= 0.1, (path.name, a, d, same[k], iou[k])
+                matched += 1
+    assert matched >= 8

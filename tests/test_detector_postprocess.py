@@ -151,3 +151,19 @@ def test_ap_duplicate_detections_are_false_positives() -> None:
     # ranks: TP, FP, TP → precision at recall 1 is 2/3; recall ≤ 0.5 has precision 1
     ap = acc.compute()[0][0, 0]
     assert ap == pytest.approx((51 * 1.0 + 50 * (2 / 3)) / 101)
+
+
+def test_a_rectangular_input_takes_the_image_at_the_square_inputs_scale() -> None:
+    """A 848 × 480 image in a 192 × 320 (h × w) input: the same resized pixels as in the 320² square,
+    less padding, and boxes map back to the same image coordinates."""
+    rgb = np.random.default_rng(0).integers(0, 256, (480, 848, 3), dtype=np.uint8)
+    square, sq = letterbox(rgb, 320)
+    rect, rc = letterbox(rgb, 320, input_hw=(192, 320))
+    assert rect.shape == (1, 3, 192, 320) and (rc.new_width, rc.new_height) == (sq.new_width, sq.new_height) == (320, 181)
+    assert (rc.left, rc.top) == (0, 5) and sq.top == 69
+    np.testing.assert_array_equal(rect[:, :, 5:186], square[:, :, 69:250])
+    box = np.array([[10.0, 20.0, 300.0, 400.0]])
+    np.testing.assert_allclose(rc.to_original(rc.to_input(box)), box)
+    np.testing.assert_allclose(rc.to_input(box) - [0, rc.top, 0, rc.top], sq.to_input(box) - [0, sq.top, 0, sq.top])
+    with pytest.raises(ValueError, match="input_hw"):
+        letterbox_geometry(848, 480, 320, (192, 640))

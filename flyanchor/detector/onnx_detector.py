@@ -54,7 +54,9 @@ class YoloOnnxConfig(BaseModel):
 @dataclass(frozen=True)
 class LetterboxInfo:
     """Geometry of one letterbox: original size (``width``, ``height``) [px], resized content size
-    (``new_width``, ``new_height``) [px], padding ``left`` / ``top`` [px] inside the (``input_size``)² input."""
+    (``new_width``, ``new_height``) [px], padding ``left`` / ``top`` [px] inside the input, whose longer
+    side is ``input_size`` [px] (a square input, or the rectangle ``input_hw`` of
+    :func:`letterbox_geometry`)."""
 
     width: int
     height: int
@@ -86,13 +88,20 @@ class LetterboxInfo:
         return b
 
 
-def letterbox_geometry(width: int, height: int, input_size: int) -> LetterboxInfo:
-    """Where an image ``width`` × ``height`` [px] lands in a square input of side ``input_size`` [px]."""
+def letterbox_geometry(width: int, height: int, input_size: int,
+                       input_hw: tuple[int, int] | None = None) -> LetterboxInfo:
+    """Where an image ``width`` × ``height`` [px] lands in the input: the image scaled as into a square
+    of side ``input_size`` [px], centred in that square or in the rectangle ``input_hw`` = (height,
+    width) [px] (the same scale while the scaled image fits it: a rectangular input only drops
+    padding)."""
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive, got {width}x{height}")
-    r = min(input_size / width, input_size / height)
-    nw, nh = max(1, min(input_size, int(round(width * r)))), max(1, min(input_size, int(round(height * r))))
-    return LetterboxInfo(width, height, nw, nh, (input_size - nw) // 2, (input_size - nh) // 2, input_size)
+    in_h, in_w = (input_size, input_size) if input_hw is None else (int(input_hw[0]), int(input_hw[1]))
+    if in_h < 1 or in_w < 1 or max(in_h, in_w) > input_size:
+        raise ValueError(f"input_hw must be positive and at most input_size={input_size}, got {input_hw!r}")
+    r = min(input_size / width, input_size / height, in_w / width, in_h / height)
+    nw, nh = max(1, min(in_w, int(round(width * r)))), max(1, min(in_h, int(round(height * r))))
+    return LetterboxInfo(width, height, nw, nh, (in_w - nw) // 2, (in_h - nh) // 2, input_size)
 
 
 def _axis_weights(n_in: int, n_out: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float32]]:
@@ -141,13 +150,16 @@ def resize_image(rgb: NDArray[np.uint8], new_width: int, new_height: int) -> NDA
     return np.asarray(Image.fromarray(img).resize((new_width, new_height), Image.BILINEAR))
 
 
-def letterbox(rgb: NDArray[np.uint8], input_size: int, pad_value: int = PAD_VALUE) -> tuple[NDArray[np.float32], LetterboxInfo]:
-    """Letterbox an RGB image (H, W, 3) uint8 into the model tensor (1, 3, S, S) float32 in [0, 1]."""
+def letterbox(rgb: NDArray[np.uint8], input_size: int, pad_value: int = PAD_VALUE,
+              input_hw: tuple[int, int] | None = None) -> tuple[NDArray[np.float32], LetterboxInfo]:
+    """Letterbox an RGB image (H, W, 3) uint8 into the model tensor (1, 3, S, S) float32 in [0, 1], or
+    (1, 3, h, w) for a rectangular input ``input_hw`` = (h, w) [px] (see :func:`letterbox_geometry`)."""
     img = np.asarray(rgb)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got shape {img.shape} dtype {img.dtype}")
-    info = letterbox_geometry(img.shape[1], img.shape[0], input_size)
-    canvas = np.full((3, input_size, input_size), pad_value, dtype=np.uint8)
+    info = letterbox_geometry(img.shape[1], img.shape[0], input_size, input_hw)
+    in_h, in_w = (input_size, input_size) if input_hw is None else input_hw
+    canvas = np.full((3, in_h, in_w), pad_value, dtype=np.uint8)
     resized = resize_image(img, info.new_width, info.new_height)
     canvas[:, info.top:info.top + info.new_height, info.left:info.left + info.new_width] = resized.transpose(2, 0, 1)
     tensor = canvas[None].astype(np.float32)
@@ -250,15 +262,16 @@ def parse_names(text: str, source: str) -> list[str]:
     raise ValueError(f"{source}: metadata 'names' must be a dict or list, got {type(value).__name__}")
 
 
-def _parse_imgsz(text: str, source: str) -> int:
+def _parse_imgsz(text: str, source: str) -> tuple[int, int]:
+    """The metadata ``imgsz`` (one side, or [height, width]) → (height, width) [px]."""
     try:
         value = ast.literal_eval(text)
     except (ValueError, SyntaxError):
         raise ValueError(f"{source}: metadata 'imgsz' is not a literal: {text!r}") from None
     sizes = [int(v) for v in (value if isinstance(value, (list, tuple)) else [value])]
-    if len(sizes) == 2 and sizes[0] != sizes[1]:
-        raise ValueError(f"{source}: only square inputs are supported, metadata imgsz = {sizes}")
-    return sizes[0]
+    if len(sizes) not in (1, 2) or min(sizes) < 1:
+        raise ValueError(f"{source}: metadata imgsz = {sizes} is not one side or [height, width] in px")
+    return (sizes[0], sizes[-1])
 
 
 class YoloOnnxDetector:
@@ -266,7 +279,10 @@ class YoloOnnxDetector:
 
     ``model_path``: the ``.onnx`` file; ``score_threshold`` / ``iou_threshold`` (override ``config``);
     ``input_size`` [px]: square input side, by default from the metadata ``imgsz`` (or the static
-    input shape). ``class_names`` overrides the metadata names. Attributes: ``names``, ``input_size``.
+    input shape). A model whose input is a rectangle (a square model with the letterbox padding cut
+    off, e.g. ``models/flyanchor_yolo11n_320x192.onnx``) takes the image at the scale of its longer
+    side. ``class_names`` overrides the metadata names. Attributes: ``names``, ``input_size`` (the
+    longer side) and ``input_hw`` (height, width) [px].
     """
 
     def __init__(self, model_path: str | Path, score_threshold: float | None = None, iou_threshold: float | None = None,
@@ -312,16 +328,18 @@ class YoloOnnxDetector:
         else:
             raise ValueError(f"{src}: no 'names' in the model metadata (not an ultralytics export?); pass class_names")
         if input_size is not None:
-            self.input_size = int(input_size)
+            hw = (int(input_size), int(input_size))
         elif "imgsz" in meta:
-            self.input_size = _parse_imgsz(meta["imgsz"], src)
-        elif isinstance(shape[2], int) and shape[2] == shape[3]:
-            self.input_size = int(shape[2])
+            hw = _parse_imgsz(meta["imgsz"], src)
+        elif isinstance(shape[2], int) and isinstance(shape[3], int):
+            hw = (int(shape[2]), int(shape[3]))
         else:
             raise ValueError(f"{src}: input size unknown (no 'imgsz' metadata, dynamic input shape); pass input_size")
-        for k, dim in ((2, shape[2]), (3, shape[3])):
-            if isinstance(dim, int) and dim != self.input_size:
-                raise ValueError(f"{src}: static input shape {shape} does not match input_size {self.input_size}")
+        for dim, want in ((shape[2], hw[0]), (shape[3], hw[1])):
+            if isinstance(dim, int) and dim != want:
+                raise ValueError(f"{src}: static input shape {shape} does not match input size {hw[0]}x{hw[1]} (h x w)")
+        self.input_hw: tuple[int, int] = hw
+        self.input_size = max(hw)
         if len(outputs) < 1 or len(outputs[0].shape) != 3:
             raise ValueError(f"{src}: not a YOLO detection model: expected output (1, 4 + nc, N), got "
                              f"{[(o.name, o.shape) for o in outputs]}")
@@ -335,7 +353,7 @@ class YoloOnnxDetector:
     # -- pipeline --------------------------------------------------------------------------------------
 
     def run_raw(self, tensor: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Run the network on a prepared tensor (1, 3, S, S) → raw output (1, 4 + nc, N)."""
+        """Run the network on a prepared tensor (1, 3, h, w) (:attr:`input_hw`) → raw output (1, 4 + nc, N)."""
         out = self.session.run([self._output_name], {self._input_name: tensor})[0]
         if not self._checked_output:
             if out.ndim != 3 or out.shape[1] != 4 + len(self.names):
@@ -345,7 +363,7 @@ class YoloOnnxDetector:
 
     def detect_arrays(self, rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
         """Detect in ``rgb`` (H, W, 3) uint8 → (boxes (K, 4) xyxy [px, original image], scores (K,), class ids (K,))."""
-        tensor, info = letterbox(rgb, self.input_size)
+        tensor, info = letterbox(rgb, self.input_size, input_hw=None if self.input_hw[0] == self.input_hw[1] else self.input_hw)
         out = self.run_raw(tensor)
         c = self.config
         boxes, scores, cls = decode_yolo_output(out, len(self.names), c.score_threshold, c.max_candidates)
@@ -375,6 +393,12 @@ class YoloOnnxDetector:
 def default_model_path() -> Path:
     """The shipped model: ``<repo>/models/flyanchor_yolo11n_320.onnx``."""
     return Path(__file__).resolve().parents[2] / "models" / "flyanchor_yolo11n_320.onnx"
+
+
+def rect_model_path() -> Path:
+    """The shipped model with a 192 × 320 (h × w) input, the letterbox padding of a 16:9 frame cut off
+    (``scripts/rect_model.py``): ``<repo>/models/flyanchor_yolo11n_320x192.onnx``."""
+    return default_model_path().with_name("flyanchor_yolo11n_320x192.onnx")
 
 
 def detector_benchmark(model_path: str | Path | None = None, repeats: int = 30, width: int = 848, height: int = 480,
