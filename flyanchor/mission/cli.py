@@ -3,8 +3,10 @@
 * ``flyanchor run [SCENE|PATH] --seed N --out DIR [--detector yolo|oracle|PATH] [--link sim|udp]``
   writes ``DIR/report.json``, the trajectory figures, ``DIR/recording.mcap`` (unless ``--no-record``)
   and ``DIR/trace.npz``, with a live progress table (phase, each anchor's state).
-* ``flyanchor eval [SCENE|PATH] --seeds N --out FILE [--seed-start S]`` runs seeds S..S+N-1 and writes
-  the success rate, error statistics, failure reasons and every per-seed report.
+* ``flyanchor eval [SCENE|PATH …] --seeds N --out FILE [--seed-start S] [--jobs J | --cluster ADDRESS]
+  [--runs-dir DIR]`` runs seeds S..S+N-1 of each scene over J worker processes and writes the success
+  rate, error statistics, failure reasons and every per-seed report; ``flyanchor eval-merge DIR…``
+  joins runs folders (:mod:`flyanchor.mission.eval_cli`).
 
 The work is done by :func:`flyanchor.mission.simrun.run_simulated_mission`.
 """
@@ -17,6 +19,7 @@ from typing import Any
 
 from rich.console import Console
 
+from flyanchor.mission.eval_cli import cmd_eval, register_eval
 from flyanchor.mission.simrun import SIM_LOOP_CHOICES, LinkNotAvailable, check_link, resolve_detector_spec, run_simulated_mission
 
 __all__ = ["LinkNotAvailable", "cmd_eval", "cmd_run", "recording_config_from_args", "register", "run_simulated_mission"]
@@ -100,47 +103,15 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     return 0 if report["success"] else 1
 
 
-def cmd_eval(args: argparse.Namespace, console: Console) -> int:
-    from flyanchor.mission.evaluate import evaluate, write_summary
-
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.seed_start < 0:
-        raise ValueError(f"--seed-start must be >= 0, got {args.seed_start}")
-    runs_dir = Path(args.runs_dir) if args.runs_dir else None
-    record = _checked_options(args, console)
-    if record is False:
-        return 2
-    record = record if runs_dir is not None else None
-
-    def run_one(seed: int) -> dict[str, Any]:
-        return run_simulated_mission(args.scene, seed, detector=args.detector, link=args.link,
-                                     camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
-                                     mission_config=args.mission, out_dir=None if runs_dir is None else runs_dir / f"seed_{seed}", record=record,
-                                     figures=runs_dir is not None, sim_loop=args.sim_loop)
-
-    def on_run(seed: int, r: dict[str, Any]) -> None:
-        tied = sum(bool(w["tied"]) for w in r["wires"])
-        console.print(f"seed {seed}: {'[green]ok[/green]' if r['success'] else '[red]failed[/red] ' + str(r['failure'])} "
-                      f"wires tied {tied}/{len(r['wires'])}, wall {r.get('wall_time_s', 0.0):.0f} s", highlight=False)
-
-    summary = evaluate(run_one, list(range(args.seed_start, args.seed_start + args.seeds)), on_run=on_run)
-    write_summary(summary, args.out)
-    pe, ae, rm = summary["target_position_error_m"], summary["target_axis_error_deg"], summary["anchor_position_rmse_m"]
-    console.print(f"success {summary['successes']}/{summary['n_runs']} ({summary['success_rate']:.0%}); wires tied "
-                  f"{summary['wires_tied']}/{summary['wires_total']}; target position error median {_fmt(pe['median'], 2, 100)} cm "
-                  f"(max {_fmt(pe['max'], 2, 100)}), axis median {_fmt(ae['median'], 2)}° (max {_fmt(ae['max'], 2)}); anchor "
-                  f"RMSE median {_fmt(rm['median'], 2, 100)} cm; max tension {_fmt(summary['max_tension_n']['max'], 1)} N "
-                  f"→ {args.out}", highlight=False)
-    for reason, n in summary["failure_reasons"].items():
-        console.print(f"  {n} × {reason}", highlight=False)
-    return 0 if summary["success_rate"] == 1.0 else 1
-
-
-def _add_common(p: argparse.ArgumentParser) -> None:
+def _add_common(p: argparse.ArgumentParser, scenes: bool = False) -> None:
+    """The run options of ``run`` and ``eval``; ``scenes``: the positional is ``scenes`` (zero or more) instead of ``scene``."""
     from flyanchor.mission.recorder import RecordingConfig
 
-    p.add_argument("scene", nargs="?", default="four_frames", help="scenario name (cliff, tree, four_frames) or YAML path")
+    if scenes:
+        p.add_argument("scenes", nargs="*", metavar="SCENE",
+                       help="scenario names (cliff, tree, four_frames) or YAML paths (default: four_frames)")
+    else:
+        p.add_argument("scene", nargs="?", default="four_frames", help="scenario name (cliff, tree, four_frames) or YAML path")
     p.add_argument("--detector", default="yolo", help="'yolo' (the shipped model), 'oracle' (simulation only) or a YOLO ONNX model path")
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
                    help="drone link: 'sim' in-process lock-step (deterministic); 'udp' every drone through DJITelloPy and "
@@ -175,11 +146,4 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     p.add_argument("--yes", action="store_true", help="with --hardware: skip the confirmation prompt")
     p.set_defaults(scene=None, scene_default=p.get_default("scene"))  # None: no scene given (excludes --hardware)
     p.set_defaults(func=cmd_run)
-    e = sub.add_parser("eval", help="the simulated mission over several seeds → success rate, error statistics, failures")
-    _add_common(e)
-    e.add_argument("--seeds", type=int, default=20, help="number of seeds")
-    e.add_argument("--seed-start", type=int, default=0, help="first seed")
-    e.add_argument("--out", default="out/eval.json", help="summary JSON file")
-    e.add_argument("--runs-dir", default=None, help="also write each seed's outputs (report, figures, recording) to DIR/seed_N")
-    e.add_argument("--no-record", action="store_true", help="with --runs-dir: no recording.mcap per seed")
-    e.set_defaults(func=cmd_eval)
+    register_eval(sub, _add_common)

@@ -7,6 +7,9 @@ never tied has no RMSE — are left out and counted in ``n_missing``). Failures 
 by ``"phase: reason"``. ``goals`` compares the figures with the issue's goals (success ≥ 95 %, target
 position error ≤ 2 cm and axis error ≤ 3° median, anchor RMSE ≤ 5 cm while tying, tension ≤ 180 N,
 wire ≤ 5.3 m).
+
+:func:`summarise_evaluation` is the eval JSON of one or several scenes (see its docstring);
+:func:`error_report` is the report of a run that raised or whose worker died (phase ``error``).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["GOALS", "evaluate", "stats", "summarise_runs"]
+__all__ = ["GOALS", "error_report", "evaluate", "stats", "summarise_evaluation", "summarise_runs"]
 
 #: Goals of the issue: (figure, statistic, comparison, bound).
 GOALS: dict[str, tuple[str, str, str, float]] = {
@@ -99,6 +102,41 @@ def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def error_report(seed: int, reason: str, wall_time_s: float, *, scenario: str | None = None,
+                 traceback_text: str | None = None) -> dict[str, Any]:
+    """The report of a run that produced none (it raised, or its worker process died): not successful,
+    failure phase ``"error"`` with ``reason``; ``wall_time_s`` [s] until that was known."""
+    report: dict[str, Any] = {"seed": int(seed), "success": False, "wires": [], "targets": [], "anchors": [],
+                              "drive": {"completed": False}, "wall_time_s": float(wall_time_s),
+                              "failure": {"phase": "error", "anchor": None, "reason": reason}}
+    if scenario is not None:
+        report = {"scenario": scenario, **report}
+    if traceback_text is not None:
+        report["traceback"] = traceback_text
+    return report
+
+
+def summarise_evaluation(runs_by_scene: dict[str, Sequence[dict[str, Any]]],
+                         versions: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The eval JSON of ``runs_by_scene`` (scene name → its per-seed reports, each list in seed order).
+
+    One scene: :func:`summarise_runs` of its runs (the layout ``flyanchor eval SCENE`` always wrote) plus
+    ``versions``. Several scenes: ``{"scenes": [names in the given order], "n_runs", "successes",
+    "success_rate"`` (over every run of every scene), ``"summaries": {scene: summarise_runs(...)}``,
+    ``"versions"}``; each scene's summary holds its own statistics, failures, goals and runs.
+    """
+    if not runs_by_scene:
+        raise ValueError(f"runs_by_scene must name at least one scene, got {runs_by_scene!r}")
+    if len(runs_by_scene) == 1:
+        (runs,) = runs_by_scene.values()
+        return {**summarise_runs(runs), "versions": versions}
+    summaries = {scene: summarise_runs(runs) for scene, runs in runs_by_scene.items()}
+    n = sum(s["n_runs"] for s in summaries.values())
+    successes = sum(s["successes"] for s in summaries.values())
+    return {"scenes": list(summaries), "n_runs": n, "successes": successes,
+            "success_rate": successes / n if n else None, "summaries": summaries, "versions": versions}
+
+
 def evaluate(run_one: Callable[[int], dict[str, Any]], seeds: Sequence[int],
              on_run: Callable[[int, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Call ``run_one(seed)`` for each seed (a report dict) and summarise. An exception in one seed is
@@ -111,10 +149,8 @@ def evaluate(run_one: Callable[[int], dict[str, Any]], seeds: Sequence[int],
         try:
             report = run_one(int(seed))
         except Exception as exc:  # noqa: BLE001 - one broken seed must not hide the others
-            report = {"seed": int(seed), "success": False, "wires": [], "targets": [], "anchors": [],
-                      "drive": {"completed": False}, "wall_time_s": time.perf_counter() - t0,
-                      "failure": {"phase": "error", "anchor": None, "reason": f"{type(exc).__name__}: {exc}"},
-                      "traceback": traceback.format_exc(limit=8)}
+            report = error_report(int(seed), f"{type(exc).__name__}: {exc}", time.perf_counter() - t0,
+                                  traceback_text=traceback.format_exc(limit=8))
         runs.append(report)
         if on_run is not None:
             on_run(int(seed), report)

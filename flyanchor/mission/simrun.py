@@ -110,7 +110,8 @@ def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
     raise ValueError(f"detector must be one of {list(DETECTOR_CHOICES)}, a model path or a factory, got {spec!r}")
 
 
-def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig: Any, sim_loop: str = "lockstep") -> Any:
+def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig: Any, sim_loop: str = "lockstep",
+                    threads: int | None = None) -> Any:
     if callable(spec):
         return spec(world)
     if model_path is None:
@@ -122,7 +123,8 @@ def _build_detector(spec: DetectorSpec, model_path: Path | None, world: Any, rig
 
     # beside the physics thread, ONNX Runtime's workers sleep between operators instead of spinning on
     # the core the physics and the renderer need (measured: 0.40-0.47 → 0.51-0.65 × real time)
-    return YoloOnnxDetector(model_path, config=YoloOnnxConfig(spin_wait=sim_loop != "pipelined"))
+    # ``threads``: ONNX Runtime's intra-op threads (None: its default, one per core)
+    return YoloOnnxDetector(model_path, config=YoloOnnxConfig(spin_wait=sim_loop != "pipelined", num_threads=threads))
 
 
 def _settle(rig: Any, world: Any, timeout_s: float) -> dict[str, Any]:
@@ -143,7 +145,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           figures: bool = True, mission_config: Any = None, world_config: Any = None,
                           progress: Callable[[str], None] | None = None,
                           display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
-                          sim_loop: str = "lockstep") -> dict[str, Any]:
+                          sim_loop: str = "lockstep", detector_threads: int | None = None) -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
@@ -161,12 +163,17 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     ``realtime``: pace the simulated clock to the wall clock (:class:`~flyanchor.mission.pacing.RealTimePacer`;
     the report's ``realtime`` gives the pacing summary, None when off); the run stays lock-step and its
     results do not change. ``sim_loop``: how the ``sim`` link runs (:data:`SIM_LOOP_CHOICES`; the
-    report's ``sim_loop``; ``udp`` is always lock-step).
+    report's ``sim_loop``; ``udp`` is always lock-step). ``detector_threads``: ONNX Runtime intra-op
+    threads of a YOLO detector (None: its default, one per core; ``flyanchor eval`` workers pin it to 1).
+    The report's ``versions`` (:func:`~flyanchor.mission.versions.collect_versions`) says what it ran with.
     """
     check_link(link)
     check_sim_loop(sim_loop)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if detector_threads is not None and (isinstance(detector_threads, bool) or not isinstance(detector_threads, int)
+                                         or detector_threads < 1):
+        raise ValueError(f"detector_threads must be None or an integer >= 1, got {detector_threads!r}")
     if record is not None and out_dir is None:
         raise ValueError("record needs out_dir (where recording.mcap goes)")
     det_name, model_path = resolve_detector_spec(detector)
@@ -178,6 +185,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     from flyanchor.mission.report import check_report, write_json
     from flyanchor.mission.runner import MissionConfig, MissionRunner, load_mission_config
     from flyanchor.mission.score import TruthRecorder, score
+    from flyanchor.mission.versions import collect_versions
     from flyanchor.sim.world import SimulationDiverged, SimWorld
 
     from flyanchor.config import StackConfig
@@ -210,7 +218,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
 
             pacer = RealTimePacer(lambda: world.t)
             rig.on_wait.append(pacer)
-        det = _build_detector(detector, model_path, world, rig, sim_loop if link == "sim" else "lockstep")
+        det = _build_detector(detector, model_path, world, rig, sim_loop if link == "sim" else "lockstep", detector_threads)
         runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
         truth.runner = runner
         recorder = MissionRecorder(world, record, writer)
@@ -240,7 +248,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link,
                                   "sim_loop": sim_loop if link == "sim" else "lockstep", "detector": det_name,
                                   "sim_time_s": world.t, "wall_time_s": 0.0, "failure": log["failure"],
-                                  "phases": log["phases"]}
+                                  "phases": log["phases"], "versions": collect_versions()}
         if model_path is not None:
             report["detector_model"] = str(model_path)
         try:
