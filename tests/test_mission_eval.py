@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -115,8 +116,9 @@ def test_command_line_defaults_match_the_issue(tmp_path: Path, monkeypatch) -> N
     c = calls[-1]
     assert (c["scene"], c["seed"], c["detector"], c["record"], c["figures"], c["realtime"]) == ("tree", 3, "oracle", None, False, True)
     e = build_parser().parse_args(["eval", "tree", "--seeds", "4", "--seed-start", "3", "--out", "x.json"])
-    assert (e.scene, e.seeds, e.seed_start, e.out, e.detector, e.link) == ("tree", 4, 3, "x.json", "yolo", "sim")
-    assert build_parser().parse_args(["eval"]).scene == "four_frames"
+    assert (e.scenes, e.seeds, e.seed_start, e.out, e.detector, e.link) == (["tree"], 4, 3, "x.json", "yolo", "sim")
+    assert (e.jobs, e.cluster, e.runs_dir, e.threads) == (None, None, None, 1)  # None: as many workers as cores
+    assert build_parser().parse_args(["eval"]).scenes == []  # no scene: four_frames
 
 
 def test_default_detector_is_the_shipped_yolo_model() -> None:
@@ -141,7 +143,11 @@ def test_unknown_link_and_detector_are_refused_before_anything_runs(tmp_path: Pa
 
 
 def test_eval_command_runs_the_seeds_and_writes_the_summary(tmp_path: Path, monkeypatch) -> None:
-    import flyanchor.mission.cli as mcli
+    import flyanchor.mission.eval_parallel as mcli
+    from flyanchor.mission.eval_parallel import THREAD_ENV_VARS
+
+    for v in THREAD_ENV_VARS:  # --jobs 1 runs in this process and pins its thread pools; restored afterwards
+        monkeypatch.setenv(v, os.environ.get(v, "1"))
 
     calls: list[dict[str, Any]] = []
 
@@ -153,7 +159,7 @@ def test_eval_command_runs_the_seeds_and_writes_the_summary(tmp_path: Path, monk
 
     monkeypatch.setattr(mcli, "run_simulated_mission", fake)
     out = tmp_path / "eval.json"
-    rc = main(["eval", "cliff", "--seeds", "3", "--seed-start", "4", "--detector", "oracle", "--out", str(out)])
+    rc = main(["eval", "cliff", "--seeds", "3", "--seed-start", "4", "--detector", "oracle", "--jobs", "1", "--out", str(out)])
     assert rc == 1  # not every seed succeeded
     assert [c["seed"] for c in calls] == [4, 5, 6] and all(c["scene"] == "cliff" and c["detector"] == "oracle" for c in calls)
     assert all(c["out_dir"] is None and c["record"] is None for c in calls)  # no per-seed outputs without --runs-dir

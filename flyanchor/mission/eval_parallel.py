@@ -105,12 +105,14 @@ def thread_environment(threads: int) -> dict[str, str]:
 
 def pin_threads(threads: int) -> dict[str, Any]:
     """Limit this process's thread pools to ``threads``: the :data:`THREAD_ENV_VARS` (they act on libraries
-    loaded later) and numba's threads now (``numba.set_num_threads``, at most its pool). Returns what was set."""
+    loaded later) and, when numba was imported with a larger pool (a worker started without
+    :func:`thread_environment`), numba's threads now (``numba.set_num_threads``). Returns what was set."""
     os.environ.update(thread_environment(threads))
     import numba
 
     n_numba = min(threads, int(numba.config.NUMBA_NUM_THREADS))
-    numba.set_num_threads(n_numba)
+    if n_numba < int(numba.config.NUMBA_NUM_THREADS):
+        numba.set_num_threads(n_numba)
     return {"env": thread_environment(threads), "numba_threads": n_numba}
 
 
@@ -225,7 +227,9 @@ def dask_client(jobs: int, cluster: str | None, timeout_s: float, threads: int =
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    # allowed-failures 0: a run whose worker died is failed at once, not retried on another worker;
+    # no work stealing: a run stays on the worker it was given
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.work-stealing": False}):
         if cluster is not None:
             try:
                 client = Client(cluster, timeout=f"{timeout_s}s")
@@ -249,32 +253,53 @@ def dask_client(jobs: int, cluster: str | None, timeout_s: float, threads: int =
             local.close()
 
 
+def _slots(client: Any) -> int:
+    """Worker threads of the cluster now (≥ 1)."""
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # noqa: BLE001 - the scheduler is busy restarting a worker: keep going with one
+        return 1
+
+
 def _on_dask(client: Any, specs: Sequence[RunSpec], run_fn: RunFn,
              on_slots: Callable[[int], None] | None) -> Iterator[tuple[RunSpec, dict[str, Any], bool]]:
+    """Run ``specs`` as Dask futures, at most one per worker thread at a time (so that a worker that dies
+    holds only the run it was executing), and yield (spec, report, is_error) as they finish."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]
+    queue = list(specs)
     submitted: dict[Any, tuple[RunSpec, float]] = {}
-    for spec in specs:
-        fut = client.submit(run_fn, spec, key=f"flyanchor-run-{spec.scene_name}-seed{spec.seed}-{token}",
-                            pure=False, retries=0)
-        submitted[fut] = (spec, time.perf_counter())
+    pending = as_completed()
+
+    def submit_up_to(slots: int) -> None:
+        while queue and len(submitted) < slots:
+            spec = queue.pop(0)
+            fut = client.submit(run_fn, spec, key=f"flyanchor-run-{token}-{spec.scene_name}-seed{spec.seed}",
+                                pure=False, retries=0)
+            submitted[fut] = (spec, time.perf_counter())
+            pending.add(fut)
+
+    submit_up_to(_slots(client))
     try:
-        for fut in as_completed(list(submitted)):
+        for fut in pending:
             spec, t0 = submitted.pop(fut)
+            slots = _slots(client)
             if on_slots is not None:
-                with contextlib.suppress(Exception):
-                    on_slots(sum(client.nthreads().values()))
+                on_slots(slots)
             try:
-                yield spec, fut.result(), False
+                result = fut.result(), False
             except (Exception, CancelledError) as exc:  # noqa: BLE001 - a failed task or a dead worker: that run only
                 tb = fut.traceback() if fut.status == "error" else None
                 text = "".join(traceback.format_tb(tb)) if tb is not None else None
                 reason = _short(exc)
                 if type(exc).__name__ == "KilledWorker":
                     reason = f"KilledWorker: the worker process died while running this seed ({_short(exc, 240)})"
-                yield spec, error_report(spec.seed, reason, time.perf_counter() - t0, scenario=spec.scene_name,
-                                         traceback_text=text), True
+                result = error_report(spec.seed, reason, time.perf_counter() - t0, scenario=spec.scene_name,
+                                      traceback_text=text), True
+            fut.release()
+            submit_up_to(slots)
+            yield spec, *result
     finally:
         for fut in submitted:  # Ctrl-C or an error in the caller: nothing is left running
             fut.cancel()
@@ -312,7 +337,7 @@ def run_evaluation(plan: EvalPlan, run_fn: RunFn = run_mission_spec, *, jobs: in
 
     def on_client(c: Any) -> None:
         if on_slots is not None:
-            on_slots(max(1, sum(c.nthreads().values())))
+            on_slots(_slots(c))
         take(_on_dask(c, plan.specs, run_fn, on_slots))
 
     if not plan.specs:
