@@ -246,11 +246,36 @@ def test_bad_input_is_one_line_exit_2_and_nothing_is_written(tmp_path: Path, cap
 
 
 def test_thread_pinning_sets_every_pool_variable(monkeypatch: pytest.MonkeyPatch) -> None:
+    import numba  # noqa: F401 - imported: its pool size is fixed, so pinning leaves NUMBA_NUM_THREADS alone
+
     for v in THREAD_ENV_VARS:
         monkeypatch.setenv(v, "7")
     got = pin_threads(1)
-    assert got["env"] == {v: "1" for v in THREAD_ENV_VARS} and all(os.environ[v] == "1" for v in THREAD_ENV_VARS)
+    assert got == {v: "1" for v in THREAD_ENV_VARS if v != "NUMBA_NUM_THREADS"}
+    assert all(os.environ[v] == "1" for v in got) and os.environ["NUMBA_NUM_THREADS"] == "7"
     with pytest.raises(ValueError, match="threads"):
         pin_threads(0)
     with pytest.raises(ValueError, match="seed"):
         RunSpec("cliff", "cliff", -1)
+
+
+def test_in_process_path_runs_real_missions_one_after_another(tmp_path: Path) -> None:
+    stack, mission = _short_configs(tmp_path)
+    template = RunSpec(scene="", scene_name="", seed=0, detector="oracle", camera_rate_hz=5.0, stack_config=stack,
+                       mission_config=mission)
+    doc = run_evaluation(plan_evaluation(["cliff"], 2, 1, template), jobs=1)  # run_mission_spec, here
+    assert doc["seeds"] == [1, 2] and doc["failure_phases"] == {"plan": 2}, doc["failures"]
+    assert all(r["versions"] == collect_versions() for r in doc["runs"])
+
+
+def test_pinning_after_numba_started_its_threads_keeps_numba_working() -> None:
+    import subprocess
+
+    # numba fixes its pool at import and raises on its next config reload if NUMBA_NUM_THREADS changed
+    code = ("import os, numba; os.environ.pop('NUMBA_NUM_THREADS', None); numba.set_num_threads(1); "
+            "from flyanchor.mission.eval_parallel import pin_threads; pin_threads(1); "
+            "from numba.core.config import reload_config; reload_config(); "
+            "f = numba.njit(lambda x: x + 1); print(f(1), os.environ['OMP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_ENV_VARS}
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and out.stdout.split() == ["2", "1"], out.stderr

@@ -17,8 +17,9 @@ with Dask distributed, resumable from a runs folder, summarised by :mod:`flyanch
   same setting, ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=0``, else Dask retries it up to its
   default 3 times first).
 * Threads: each local worker starts with ``OMP_NUM_THREADS``, ``NUMBA_NUM_THREADS``,
-  ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = ``threads`` (1), and each run pins numba and the
-  ONNX Runtime session's intra-op threads to the same, so J workers use about J cores.
+  ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = ``threads`` (1), and each run sets them again
+  (:func:`pin_threads`, for workers started by hand) and gives its ONNX Runtime session as many
+  intra-op threads, so J workers use about J cores.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import sys
 import time
 import traceback
 import uuid
@@ -103,17 +105,16 @@ def thread_environment(threads: int) -> dict[str, str]:
     return {name: str(threads) for name in THREAD_ENV_VARS}
 
 
-def pin_threads(threads: int) -> dict[str, Any]:
-    """Limit this process's thread pools to ``threads``: the :data:`THREAD_ENV_VARS` (they act on libraries
-    loaded later) and, when numba was imported with a larger pool (a worker started without
-    :func:`thread_environment`), numba's threads now (``numba.set_num_threads``). Returns what was set."""
-    os.environ.update(thread_environment(threads))
-    import numba
-
-    n_numba = min(threads, int(numba.config.NUMBA_NUM_THREADS))
-    if n_numba < int(numba.config.NUMBA_NUM_THREADS):
-        numba.set_num_threads(n_numba)
-    return {"env": thread_environment(threads), "numba_threads": n_numba}
+def pin_threads(threads: int) -> dict[str, str]:
+    """Limit the thread pools of the libraries this process loads from now on to ``threads``: sets the
+    :data:`THREAD_ENV_VARS`, except ``NUMBA_NUM_THREADS`` once numba is imported (numba fixes its pool
+    at import and refuses a changed value later; flyanchor's kernels are serial, so its pool stays idle).
+    Returns the variables set."""
+    env = thread_environment(threads)
+    if "numba" in sys.modules:
+        env.pop("NUMBA_NUM_THREADS")
+    os.environ.update(env)
+    return env
 
 
 def run_mission_spec(spec: RunSpec) -> dict[str, Any]:
