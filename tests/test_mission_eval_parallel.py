@@ -210,6 +210,8 @@ def test_bad_input_is_one_line_exit_2_and_nothing_is_written(tmp_path: Path, cap
     assert "--seeds" in line and "got 0" in line
     line = _refused(capsys, ["eval", "cliff", "--seeds", "1", "--seed-start", "-3", *base])
     assert "--seed-start" in line and "got -3" in line
+    line = _refused(capsys, ["eval", "cliff", "--seeds", "2", "--link", "udp", *base[:2], "--jobs", "2", "--out", str(out)])
+    assert "--link udp" in line and "--jobs 1" in line
     with socket.socket() as s:  # a loopback port nothing listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

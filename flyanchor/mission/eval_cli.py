@@ -95,6 +95,10 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
     except (ValueError, FileNotFoundError) as exc:
         return _refuse(console, str(exc))
     jobs = args.jobs if args.jobs is not None else default_jobs()
+    if args.link == "udp" and args.cluster is None and jobs > 1 and len(plan.specs) > 1:
+        # every udp run's emulators listen on 127.0.0.2.. port 8889: two on one machine would collide
+        return _refuse(console, f"--link udp: runs bind the Tello SDK emulators' fixed addresses (127.0.0.2.. port 8889), "
+                                f"so only one runs at a time on a machine; use --jobs 1 (got --jobs {jobs})")
     where = args.cluster if args.cluster else (f"{jobs} local workers" if jobs > 1 else "in this process")
     title = f"eval {','.join(plan.scenes)} seeds {plan.seeds[0]}..{plan.seeds[-1]} ({args.detector}; {where})"
     with contextlib.ExitStack() as scope:

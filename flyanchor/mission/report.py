@@ -11,7 +11,8 @@ Required (issue 5), all errors against the simulator's truth:
 * ``drive`` {``completed``, ``displacement_m``, ``max_tension_n``};
 * ``failure``: null or {``phase``, ``anchor``, ``reason``}.
 
-Extra fields (``phases``, ``safe_state``, ``outputs``, per-entry extras) are allowed. JSON is written
+Extra fields (``phases``, ``safe_state``, ``outputs``, ``versions`` — what the run ran with, see
+:mod:`flyanchor.mission.versions` — per-entry extras) are allowed. JSON is written
 strictly: NaN / ±inf become null (plain :func:`json.dumps` would write the non-standard ``NaN``).
 """
 
