@@ -17,7 +17,8 @@ with Dask distributed, resumable from a runs folder, summarised by :mod:`flyanch
   same setting, ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=0``, else Dask retries it up to its
   default 3 times first).
 * Threads: each local worker starts with ``OMP_NUM_THREADS``, ``NUMBA_NUM_THREADS``,
-  ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = ``threads`` (1), and each run sets them again
+  ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` and ``LP_NUM_THREADS`` (Mesa's software rasterizer)
+  = ``threads`` (1), and each run sets them again
   (:func:`pin_threads`, for workers started by hand) and gives its ONNX Runtime session as many
   intra-op threads, so J workers use about J cores.
 """
@@ -51,8 +52,10 @@ from flyanchor.mission.simrun import run_simulated_mission
 __all__ = ["THREAD_ENV_VARS", "EvalPlan", "RunSpec", "dask_client", "default_jobs", "pin_threads", "plan_evaluation",
            "run_evaluation", "run_mission_spec", "thread_environment"]
 
-#: Environment variables that size the thread pools of OpenMP, numba and the BLAS libraries.
-THREAD_ENV_VARS: tuple[str, ...] = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: Environment variables that size the thread pools of OpenMP, numba, the BLAS libraries and Mesa's
+#: llvmpipe rasterizer (MuJoCo's EGL rendering on the CPU; its images do not depend on the count).
+THREAD_ENV_VARS: tuple[str, ...] = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                    "LP_NUM_THREADS")
 
 RunFn = Callable[["RunSpec"], dict[str, Any]]
 
