@@ -281,3 +281,24 @@ def test_pinning_after_numba_started_its_threads_keeps_numba_working() -> None:
     env = {k: v for k, v in os.environ.items() if k not in THREAD_ENV_VARS}
     out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0 and out.stdout.split() == ["2", "1"], out.stderr
+
+
+def test_cluster_address_sends_the_runs_to_that_scheduler(tmp_path: Path, capsys) -> None:
+    import logging
+
+    from distributed import LocalCluster
+
+    stack, mission = _short_configs(tmp_path)
+    out = tmp_path / "eval.json"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster:
+        rc = main(["eval", "cliff", "--seeds", "1", "--seed-start", "2", "--cluster", cluster.scheduler_address,
+                   "--detector", "oracle", "--camera-rate-hz", "5", "--config", stack, "--mission", mission,
+                   "--out", str(out)])
+        prefixes = [str(k) for k in cluster.scheduler.task_prefixes]
+    assert any(k.startswith("flyanchor-run") for k in prefixes), prefixes  # the run went through this scheduler
+    text = capsys.readouterr().out
+    assert rc == 1 and cluster.scheduler_address in text and "1/1 done" in text, text
+    doc = _json(out)
+    (run,) = doc["runs"]
+    assert doc["seeds"] == [2] and run["failure"]["phase"] == "plan" and run["versions"] == collect_versions()
