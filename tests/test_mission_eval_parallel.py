@@ -212,6 +212,10 @@ def test_bad_input_is_one_line_exit_2_and_nothing_is_written(tmp_path: Path, cap
     assert "--seed-start" in line and "got -3" in line
     line = _refused(capsys, ["eval", "cliff", "--seeds", "2", "--link", "udp", *base[:2], "--jobs", "2", "--out", str(out)])
     assert "--link udp" in line and "--jobs 1" in line
+    bad_stack = tmp_path / "bad_stack.yaml"
+    bad_stack.write_text("wire_drive:\n  max_length_m: -3\n", encoding="utf-8")
+    line = _refused(capsys, ["eval", "cliff", "--seeds", "1", "--config", str(bad_stack), *base])
+    assert str(bad_stack) in line and "wire_drive.max_length_m" in line and "-3" in line
     with socket.socket() as s:  # a loopback port nothing listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

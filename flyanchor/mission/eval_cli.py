@@ -86,6 +86,14 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
         for flag, path in (("--config", args.config), ("--mission", args.mission)):
             if path is not None and not Path(path).is_file():
                 raise EvalInputError(f"{flag} {path!r}: no such file")
+        if args.config is not None:  # validated here, once, rather than failing in every run
+            from flyanchor.config import load_stack_config
+
+            load_stack_config(args.config)
+        if args.mission is not None:
+            from flyanchor.mission.runner import load_mission_config
+
+            load_mission_config(args.mission)
         runs_dir = Path(args.runs_dir) if args.runs_dir else None
         versions = collect_versions()
         template = RunSpec(scene="", scene_name="", seed=0, detector=args.detector, link=args.link,

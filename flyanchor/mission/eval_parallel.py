@@ -47,7 +47,7 @@ from flyanchor.mission.eval_store import (
 )
 from flyanchor.mission.evaluate import error_report, summarise_evaluation
 from flyanchor.mission.recorder import RecordingConfig
-from flyanchor.mission.simrun import run_simulated_mission
+from flyanchor.mission.simrun import resolve_detector_spec, run_simulated_mission
 
 __all__ = ["THREAD_ENV_VARS", "EvalPlan", "RunSpec", "dask_client", "default_jobs", "pin_threads", "plan_evaluation",
            "run_evaluation", "run_mission_spec", "thread_environment"]
@@ -164,8 +164,8 @@ def plan_evaluation(scenes: Sequence[str], n_seeds: int, seed_start: int, templa
                     runs_dir: str | Path | None = None, versions: dict[str, Any] | None = None) -> EvalPlan:
     """Check the arguments and plan seeds ``seed_start`` … ``seed_start + n_seeds − 1`` of every scene.
 
-    ``template``: the options every run shares (its scene / seed are replaced; default
-    :class:`RunSpec` defaults with the oracle-free shipped detector). With ``runs_dir`` each run writes
+    ``template``: the options every run shares (its scene, seed and outputs are replaced; default:
+    :class:`RunSpec`'s defaults, the shipped YOLO detector on the sim link). With ``runs_dir`` each run writes
     to ``runs_dir/<scene>/seed_N`` and finished reports there are taken, not run again; they must match
     the template's detector, link and loop and ``versions`` (this install's; None: not compared).
     :class:`EvalInputError` names the bad argument or file."""
@@ -189,8 +189,6 @@ def plan_evaluation(scenes: Sequence[str], n_seeds: int, seed_start: int, templa
     if root is not None:
         check_layout(root)
     seeds = list(range(seed_start, seed_start + n_seeds))
-    from flyanchor.mission.simrun import resolve_detector_spec
-
     expected = {"detector": resolve_detector_spec(template.detector)[0], "link": template.link,
                 "sim_loop": template.sim_loop if template.link == "sim" else "lockstep"}
     plan = EvalPlan(scenes=names, seeds=seeds, specs=[], runs_dir=root)
