@@ -306,3 +306,49 @@ def test_cluster_address_sends_the_runs_to_that_scheduler(tmp_path: Path, capsys
     doc = _json(out)
     (run,) = doc["runs"]
     assert doc["seeds"] == [2] and run["failure"]["phase"] == "plan" and run["versions"] == collect_versions()
+
+
+def test_versions_name_every_library_and_survive_without_git(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    from flyanchor.mission.versions import LIBRARIES, git_commit, version_mismatch
+
+    v = collect_versions()
+    assert set(v) == {"python", "flyanchor", *LIBRARIES} and v["numpy"] == np.__version__
+    assert v["python"] == ".".join(map(str, sys.version_info[:3])) and v["flyanchor"]["version"]
+    commit = v["flyanchor"]["commit"]
+    assert commit is None or (len(commit) == 40 and int(commit, 16) >= 0)
+    assert git_commit(tmp_path) is None  # not a repository
+    monkeypatch.setenv("PATH", str(tmp_path))  # no git on the path
+    assert git_commit(Path(__file__).parent) is None and collect_versions()["flyanchor"]["commit"] is None
+    assert version_mismatch(v, v) is None
+    assert version_mismatch({**v, "scipy": "0.1"}, v) == ("versions.scipy", "0.1", v["scipy"])
+    assert version_mismatch(None, v) == ("versions", None, v)
+
+
+def test_progress_line_counts_runs_and_estimates_the_time_left() -> None:
+    import io
+
+    from rich.console import Console
+
+    from flyanchor.mission.eval_progress import EvalProgress, format_duration
+
+    assert format_duration(3725.4) == "1:02:05" and format_duration(None) == "?"
+    ok = fake_run(RunSpec("cliff", "cliff", 0))
+    failed = fake_run(RunSpec("cliff", "cliff", 1))
+    buf = io.StringIO()
+    with EvalProgress(Console(file=buf, width=100), "eval cliff", 4, resumed=1, slots=2) as p:
+        assert p.eta_s() is None and "left ~?" in p.line() and p.running == 2
+        p.finished("cliff", 0, ok)
+        p.finished("cliff", 1, {**failed, "failure": {"phase": "error", "anchor": None, "reason": "KilledWorker: [x]"}})
+        assert p.done == 3 and p.failed == 1 and p.errors == 1 and p.running == 1 and p.eta_s() is not None
+    lines = buf.getvalue().splitlines()  # not a terminal: plain lines, one after each run
+    assert lines[0].startswith("eval cliff: 1/4 done (1 resumed), 0 failed, 2 running")
+    assert "cliff seed 1: failed error: KilledWorker: [x]" in lines[3]
+    assert lines[-1].startswith("eval cliff: 3/4 done (1 resumed), 1 failed (1 errors), 1 running") and "left ~0:00:0" in lines[-1]
+    tty = io.StringIO()
+    with EvalProgress(Console(file=tty, width=100, force_terminal=True), "eval tree", 1) as p:
+        p.finished("tree", 0, ok)
+    assert "eval tree: 1/1 done, 0 failed, 0 running" in tty.getvalue() and "\x1b[" in tty.getvalue()  # redrawn in place
+    with pytest.raises(ValueError, match="resumed"):
+        EvalProgress(Console(file=io.StringIO()), "x", 2, resumed=3)
