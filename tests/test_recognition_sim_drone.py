@@ -2,7 +2,7 @@
 chain, against the drone's true body origin, over seeded random views (1.5-3 m, looking up 17-40°,
 any yaw). The raw centroid (the paper) lies on the visible surface, 2.0 cm in front of the body along
 the viewing ray; the default ``anchor_surface_offset_m`` (0.03 m) moves it back past the body origin,
-by 0.9 cm on average (0.02 m would centre it; see the README's "Anchor fix bias")."""
+by 0.9 cm on average (0.02 m would centre it; see docs/mission.md, "Anchor fix bias")."""
 
 from __future__ import annotations
 
