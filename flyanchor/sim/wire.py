@@ -1,12 +1,8 @@
-r"""Physical wire from a winch exit to a flying anchor: an XPBD rope in numpy.
+r"""Physical wire from a winch exit to a flying anchor: an XPBD rope (numpy, with numba kernels).
 
-Design decision (measured on this project's 2-core CPU box, numpy 2.4 / scipy 1.17 / MuJoCo 4.0.1)
---------------------------------------------------------------------------------------------------
-MuJoCo 4 has no cable composite any more. A 1D ``flexcomp`` rod runs at ≈ 7–20 k steps/s for one
-41-point rope, but its rest length is fixed when the model is compiled, and a winch must pay out
-and wind the wire while the world runs. Rebuilding the model on every length change (or faking the
-change with a tendon) is not viable, so the wire is a position-based rope (XPBD) in numpy that
-exchanges forces with the two MuJoCo bodies at its ends:
+A winch pays the wire out and winds it while the world runs, so its rest length changes every
+step; MuJoCo's rods (a 1D ``flexcomp``) fix theirs when the model is compiled. The wire is therefore
+a position-based rope (XPBD) that exchanges forces with the two MuJoCo bodies at its ends:
 
 * node 0 is kinematically attached to the winch exit on CubiX (a world point supplied each step);
 * the last node is either kinematically attached to the drone's anchor point (supplied each step;
@@ -15,38 +11,16 @@ exchanges forces with the two MuJoCo bodies at its ends:
   off, or a test mass) solved inside the rope, which is what the tie judge's hold test uses;
 * :attr:`Wire.force_on_exit_world` is the pull on CubiX at the exit.
 
-Measured with :func:`measure_wire_steps_per_s` (5 m wire draped over a 4 cm bar, ground plane,
-2 ms outer step, 4 substeps × 2 iterations, self-contact on) on this project's 2-core CPU box
-while other jobs were running (load ≈ 2–3), so treat these as lower bounds:
-
-=========================  ===========  ==============================
-nodes (segment)            wires        outer steps/s (× real time)
-=========================  ===========  ==============================
-126 (4 cm)                 1            ≈ 150 (0.30 ×)
-126 (4 cm)                 4            ≈ 49 (0.10 ×)
-41 (12.5 cm)               1 / 4        ≈ 234 / 60 (0.47 × / 0.12 ×)
-126, 2 substeps            1            ≈ 390 (0.78 ×)
-=========================  ===========  ==============================
-
-The cost is numpy call overhead (≈ 100 small array operations per substep), hardly N. (That
-table predates the bar contacts inside the chain solve; re-measured afterwards, with the chain
-solve and contact forces compiled by numba: 251 nodes (2 cm), 1 wire ≈ 155–175 outer steps/s,
-0.3× real time, machine loaded.) Why
-still this choice: the variable rest length is a hard requirement (winding is how CubiX moves)
-and only the numpy rope has it; the flexcomp's speed does not help if every length change needs a
-recompile. Box / plane collisions and the broadphase were compiled next (``flyanchor.bench.sim_benchmark``
-went from ≈ 0.33 to ≈ 0.44–0.46× real time), then the whole substep: :meth:`Wire._substep` is one
-numba kernel (``wire_kernels.substep``: prediction, bar-contact capture, chain solves, Coulomb and
-capstan passes, collisions, self-contact and hook, end forces); every phase keeps its numpy
-``_reference`` method and :meth:`Wire._substep_phases` runs them one by one. The kernels reproduce
-the numpy code bit for bit on x86-64 with AVX2 / AVX-512 (numpy's summation orders; the capstan
-angle through numpy's own ``arccos``), because a rope tied round a bar is chaotic: a 1e-13 m change of
-the start moves the tie flight's end state by centimetres and flips whether the crossing forms (the
-tie tests follow one such trajectory). Measured on this 2-core box under load (thread CPU time):
-four_frames physics 3.7 → ≈ 1.4 s per 3 simulated seconds, the tie judge's planned-wrap flight
-(84 nodes round a bar) 8.6–9.4 → 0.7 s. Left in Python per wire step: input checks, broadphase
-bookkeeping, the winch's node insertion / removal (``_set_paid_out``) and the kernel call itself
-(≈ 10 µs of argument passing per substep).
+A substep is one numba kernel (:func:`flyanchor.sim.wire_kernels.substep`: prediction, bar-contact
+capture, chain solves, Coulomb and capstan passes, collisions, self-contact and hook, end forces),
+and the substeps of a step up to the next node change are one call
+(:func:`~flyanchor.sim.wire_kernels.substeps`, no GIL held; :attr:`Wire.fused_substeps`). Every phase
+keeps its numpy ``_reference`` method and :meth:`Wire._substep_phases` runs them one by one. The
+kernels reproduce the numpy code bit for bit on x86-64 with AVX2 / AVX-512 (numpy's summation
+orders; the capstan angle through numpy's own ``arccos``), because a rope tied round a bar is
+chaotic: a 1e-13 m change of the start moves the tie flight's end state by centimetres and flips
+whether the crossing forms. Why this design, and its speed: ``docs/simulator.md`` ("The wire's
+design and speed").
 
 Model
 -----
