@@ -117,3 +117,30 @@ def test_a_safe_stop_drops_the_queued_commands_and_lands_at_once() -> None:
     finally:
         rig.close()
         world.close()
+
+
+def test_with_the_camera_slower_than_the_control_rate_the_frames_are_rendered_ahead_too() -> None:
+    """D455 at 10 Hz, the stack at 30 Hz reading every period: every frame but the first is rendered
+    ahead (the periods without a due frame do not count as frames left unread), and the frames equal
+    those rendered at the read."""
+    frames = {}
+    for ahead in (True, False):
+        world = SimWorld("cliff", seed=1, camera_rate_hz=10.0)
+        rig = PipelinedSimRig(world, PERIOD_S, parallel=True, render_ahead=ahead)
+        try:
+            got = []
+            for _ in range(30):
+                rig.wait(PERIOD_S)
+                frame = rig.camera.read()
+                if frame is not None:
+                    got.append((frame.timestamp_s, frame.rgb.copy(), frame.depth_m.copy()))
+            frames[ahead] = (got, rig.frames_rendered_ahead)
+        finally:
+            rig.close()
+            world.close()
+    (a, n_ahead), (b, n_read) = frames[True], frames[False]
+    assert len(a) == len(b) >= 9 and n_ahead == len(a) - 1 and n_read == 0
+    for (ta, ra, da), (tb, rb, db) in zip(a, b):
+        assert ta == tb
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(da, db)

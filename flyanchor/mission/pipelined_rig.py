@@ -18,7 +18,7 @@ Per :meth:`PipelinedSimRig.wait` of n ≥ one period of physics steps, from snap
 4. a :class:`~flyanchor.sim.snapshot.WorldSnapshot` of s + n is taken (every reading of the stack
    until the next wait comes from it) and the ``on_wait`` callbacks run (truth recorders);
 5. the integration of s + n → s + n + period starts (on the thread, or at once with ``parallel`` False);
-   when ``parallel``, the stack read the D455 in the period before and a frame will be due at
+   when ``parallel``, the stack read the last D455 frame that was due and a frame will be due at
    s + n + period, that thread then copies the state it reached and a third thread renders that
    frame's image and depth from the copy (:meth:`SimWorld.render_camera_raw`, with a GL context of
    its own: :meth:`D455Camera.twin`) while the physics goes on, so that the stack's next read finds it
@@ -97,7 +97,7 @@ class PipelinedSimRig:
         self._render_slot = 0
         self._raw_ahead: Future[_RenderedAhead] | None = None  # rendering for the next snapshot
         self._rendered_ahead: Future[_RenderedAhead] | None = None  # rendered for the current snapshot
-        self._frame_read = False  # the stack read a D455 frame since the last wait
+        self._wants_frames = False  # the stack read the last D455 frame that was due
         self.camera = SimRgbdSource(world, self._camera_frame)  # the frame due at the snapshot
         self.drones = [SnapshotDroneLink(self, i) for i in range(len(world.drones))]
         self.winches = [SnapshotWinchDrive(self, i) for i in range(len(world.winches))]
@@ -138,6 +138,8 @@ class PipelinedSimRig:
         n = self.world.steps_in(dt_s)
         if n < self.lookahead_steps:
             raise ValueError(f"dt_s must be at least one control period ({self.lookahead_steps} physics steps), got {dt_s!r}")
+        if self.world.camera.due(self.snapshot.t_s):
+            self._wants_frames = False  # the frame due at the last snapshot was not read
         self.sync()
         rendered, self._raw_ahead = self._raw_ahead, None
         pending, self._pending = self._pending, []
@@ -149,7 +151,7 @@ class PipelinedSimRig:
         self._world_ahead = False
         for callback in self.on_wait:
             callback()
-        render_ahead, self._frame_read = self._renderer is not None and self._frame_read and self._frame_due_ahead(), False
+        render_ahead = self._renderer is not None and self._wants_frames and self._frame_due_ahead()
         if self._executor is not None:
             self._ahead = self._executor.submit(self._advance, render_ahead)
         else:
@@ -209,7 +211,7 @@ class PipelinedSimRig:
             raw = self.world.render_camera_raw(snap.data, snap.wire_nodes_world)
         else:
             self.frames_rendered_ahead += 1
-        self._frame_read = True
+        self._wants_frames = True
         return self.world.finish_camera_frame(raw, snap.T_world_cubix_true, snap.T_world_cubix_t265)
 
     def close(self) -> None:
