@@ -39,7 +39,7 @@ helipads:
 # CubiX's winches. backend: cubix needs a driver registered as the 'cubix' winch back-end
 # (flyanchor.hardware.winch.register_winch_backend or the 'flyanchor.winch_backends' entry point);
 # none ships with flyanchor because CubiX's module protocol is not public (see flyanchor/hardware/README.md).
-# backend: none = a session without winches.
+# backend: none = a run without winches.
 winches:
   backend: cubix
   exits:                     # exit points [m; cubix]

@@ -86,7 +86,7 @@ def _timed_loop(scenario: str, seed: int, sim_s: float, detector: Any | None, pa
     rig = PipelinedSimRig(world, period_s, parallel=parallel)
     try:
         first = None
-        while first is None:  # warm up: the renderer, the detector's session and thread pool
+        while first is None:  # warm up: the renderer, the detector's ONNX Runtime graph and thread pool
             rig.wait(period_s)
             first = rig.camera.read()
         if detector is not None:

@@ -363,7 +363,7 @@ class YoloOnnxDetector:
 
     def detect_arrays(self, rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
         """Detect in ``rgb`` (H, W, 3) uint8 → (boxes (K, 4) xyxy [px, original image], scores (K,), class ids (K,))."""
-        tensor, info = letterbox(rgb, self.input_size, input_hw=None if self.input_hw[0] == self.input_hw[1] else self.input_hw)
+        tensor, info = letterbox(rgb, self.input_size, input_hw=self.input_hw)
         out = self.run_raw(tensor)
         c = self.config
         boxes, scores, cls = decode_yolo_output(out, len(self.names), c.score_threshold, c.max_candidates)
