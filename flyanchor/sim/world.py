@@ -22,9 +22,12 @@ tension loads the winch.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -72,6 +75,7 @@ class SimWorldConfig(BaseModel):
                                          "slippery (rope-on-host coefficients measured for polyester braids: 0.14–0.25 on aluminium and steel, 0.36 on wood; "
                                          "bare UHMWPE lower still), so the winch draws a hanging anchor in along its tail until its hook catches at the "
                                          "crossing (WireParams.hook_catch), the paper's lock; at μ 0.5 the wire's own weight gripped the tail through the turns")
+    wire_threads: int | None = Field(None, ge=1, le=8, description="threads that step the wires side by side within a physics step [-]: each wire's step depends on its own exit, anchor and winch only, and its compiled kernel runs without the GIL, so the results do not depend on the count; None = one per core (NUMBA_NUM_THREADS when set, as in `flyanchor eval`'s workers), at most the number of wires")
     wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
     hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency, or landed once it hangs still) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")
     diverged_tension_n: float = Field(1.0e4, gt=0.0, description="a wire tension above this (or not finite) means the wire solve has blown up: SimulationDiverged [N] (the winches' limit is 180 N)")
@@ -170,6 +174,32 @@ class SimTruth:
         return self._w._t265_drift.copy()
 
 
+def default_wire_threads() -> int:
+    """Wire threads when :attr:`SimWorldConfig.wire_threads` is None: ``NUMBA_NUM_THREADS`` when it is
+    set to a positive integer (a process pinned to fewer threads, as `flyanchor eval`'s workers are),
+    else one per core."""
+    pinned = os.environ.get("NUMBA_NUM_THREADS", "")
+    if pinned.isdigit() and int(pinned) >= 1:
+        return int(pinned)
+    return os.cpu_count() or 1
+
+
+@dataclass(frozen=True)
+class _WireStep:
+    """One wire's step of a physics step, its ends read beforehand: ``p_world_exit`` (3,) [m; world],
+    ``p_world_anchor`` (3,) [m; world] or None (a hanging drone: a free end), the winch's paid-out
+    length ``paid_out_m`` [m] after ``dt_s`` [s]."""
+
+    wire: Wire
+    dt_s: float
+    p_world_exit: NDArray[np.float64]
+    p_world_anchor: NDArray[np.float64] | None
+    paid_out_m: float
+
+    def __call__(self) -> None:
+        self.wire.step(self.dt_s, self.p_world_exit, self.p_world_anchor, paid_out_m=self.paid_out_m)
+
+
 class SimWorld:
     """One simulated scene. See the module docstring for what the stack may touch."""
 
@@ -219,6 +249,9 @@ class SimWorld:
             self.winches.append(Winch(WinchParams(), paid_out_m=L))
             self.wires.append(Wire(n, self.config.wire, p_world_exit=pe, p_world_anchor=pa, paid_out_m=L,
                                    nodes_world=nodes, obstacles=self.obstacles))
+        self._wire_pool: ThreadPoolExecutor | None = None
+        self._scratch_data: mujoco.MjData | None = None
+        self._wire_threads = min(len(self.wires), self.config.wire_threads or default_wire_threads())
         self._docked = [True] * len(self.drones)
         self._f_drone = [np.zeros(3) for _ in self.drones]  # wire pull applied to each drone [N; world]
         self.servers: list = []
@@ -343,6 +376,7 @@ class SimWorld:
             for wire in self.wires:
                 wire.obstacles = [*self.obstacles, cubix]
             state_finite = bool(np.all(np.isfinite(d.qpos)))
+            steps: list[_WireStep] = []
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
                 T_exit = wire.tension_at_exit_n
                 if not T_exit <= self.config.diverged_tension_n or not state_finite:  # NaN fails too
@@ -351,11 +385,14 @@ class SimWorld:
                         f"MuJoCo state finite: {state_finite} (paid out {winch.paid_out_m:.3f} m, "
                         f"last winch tension reading {winch.tension_n:.1f} N)")
                 L = winch.update(h, T_exit)
-                if hanging[i]:
-                    wire.step(h, self._p_exit(i), None, paid_out_m=L)
-                    self._follow_wire_end(i)
+                if self._wire_threads < 2:  # one after another
+                    wire.step(h, self._p_exit(i), None if hanging[i] else self._p_anchor(i), paid_out_m=L)
+                    if hanging[i]:
+                        self._follow_wire_end(i)
                 else:
-                    wire.step(h, self._p_exit(i), self._p_anchor(i), paid_out_m=L)
+                    steps.append(_WireStep(wire, h, self._p_exit(i), None if hanging[i] else self._p_anchor(i), L))
+            if steps:
+                self._step_wires_side_by_side(steps, hanging)
         if tm is not None:
             t1 = time.perf_counter()
             tm["wires"] = tm.get("wires", 0.0) + (t1 - t0)
@@ -376,6 +413,50 @@ class SimWorld:
         """Advance ``n`` physics steps."""
         for _ in range(n):
             self.step()
+
+    def _step_wires_side_by_side(self, steps: list["_WireStep"], hanging: list[bool]) -> None:
+        """Run every wire's step (``steps``, one per wire, in order; ``hanging``: whose drone hangs on
+        it) on up to :attr:`SimWorldConfig.wire_threads` threads — this one and a pool's, each taking
+        the next step not yet taken — then let each hanging drone follow its wire's end.
+
+        The result is that of the wires stepped one after another: there, a hanging drone's follow
+        redoes the kinematics (MuJoCo's positions of the state ``mj_step`` reached), and the wires after
+        it read their exits and anchors from those. Here they read them from the same kinematics of
+        the same state, done on a scratch MjData."""
+        first = next((i for i, hung in enumerate(hanging) if hung), None)
+        if first is not None and first + 1 < len(steps):
+            m, scratch = self.model, self._kinematics_scratch()
+            np.copyto(scratch.qpos, self.data.qpos)
+            np.copyto(scratch.mocap_pos, self.data.mocap_pos)
+            np.copyto(scratch.mocap_quat, self.data.mocap_quat)
+            mujoco.mj_kinematics(m, scratch)
+            for i in range(first + 1, len(steps)):
+                p_exit = scratch.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
+                p_anchor = None if hanging[i] else scratch.site_xpos[self.index.anchor_site_ids[i]].copy()
+                steps[i] = dataclasses.replace(steps[i], p_world_exit=p_exit, p_world_anchor=p_anchor)
+        if self._wire_pool is None:
+            self._wire_pool = ThreadPoolExecutor(self._wire_threads - 1, thread_name_prefix="flyanchor-wires")
+        taken = itertools.count()  # next() is atomic under the GIL
+
+        def work() -> None:
+            while (k := next(taken)) < len(steps):
+                steps[k]()
+
+        helpers = [self._wire_pool.submit(work) for _ in range(min(self._wire_threads, len(steps)) - 1)]
+        try:
+            work()
+        finally:
+            for f in helpers:
+                f.result()
+        for i, hung in enumerate(hanging):
+            if hung:
+                self._follow_wire_end(i)
+
+    def _kinematics_scratch(self) -> mujoco.MjData:
+        """A second MjData of the model, for kinematics that must not touch :attr:`data`."""
+        if self._scratch_data is None:
+            self._scratch_data = mujoco.MjData(self.model)
+        return self._scratch_data
 
     # -------------------------------------------------------------------------------- sensors
     def _t265_step(self, dt: float) -> None:
@@ -521,6 +602,9 @@ class SimWorld:
         for server in self.servers:
             server.close()
         self.servers = []
+        if self._wire_pool is not None:
+            self._wire_pool.shutdown()
+            self._wire_pool = None
         self.camera.close()
 
     # -------------------------------------------------------------------------------- rendering
