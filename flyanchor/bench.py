@@ -15,6 +15,7 @@ from flyanchor.config import StackConfig
 from flyanchor.frames import make_transform
 from flyanchor.planner.sequencer import WaypointSequencer
 from flyanchor.planner.tying import plan_tying_path_world
+from flyanchor.sim.world import STEP_TIMING_PARTS
 from flyanchor.synthetic.pointmass_drone import PointMassDrone, PointMassDroneParams
 from flyanchor.validate import check_int_at_least, check_positive
 
@@ -52,7 +53,7 @@ def control_tick_benchmark(n_ticks: int = 3000, seed: int = 0, config: StackConf
 
 
 #: Phases of :meth:`flyanchor.sim.world.SimWorld.step` reported by :func:`sim_benchmark`.
-SIM_STEP_PHASES: tuple[str, ...] = ("drones", "coupling", "mujoco", "wires", "sensors")
+SIM_STEP_PHASES: tuple[str, ...] = STEP_TIMING_PARTS
 
 #: The loops :func:`sim_benchmark` times: the mission's pipelined loop (physics on a second thread) and
 #: the same loop with everything on one thread, one part after another.
@@ -295,12 +296,20 @@ def stack_frame_benchmark(scenario: str = "four_frames", seed: int = 0, repeats:
 def mission_benchmark(scenario: str = "cliff", seed: int = 0, sim_loop: str = "lockstep") -> dict[str, float]:
     """A whole simulated mission with its defaults (the shipped YOLO, no outputs) in ``sim_loop``
     (:data:`flyanchor.mission.simrun.SIM_LOOP_CHOICES`): ``mission_wall_per_sim_s`` wall seconds per
-    simulated second, ``mission_sim_time_s`` [s] and ``mission_success`` (1 or 0)."""
+    simulated second, ``mission_sim_time_s`` [s] and ``mission_success`` (1 or 0); in the lock-step
+    loop also ``mission_ms_per_sim_s_<part>``, the whole mission's wall milliseconds per simulated
+    second in each part of :data:`flyanchor.mission.profiling.PROFILE_PARTS` and ``stack`` (the rest:
+    the detector, recognition, control, the loop; ``flyanchor run --profile``)."""
     from flyanchor.mission.simrun import run_simulated_mission
 
-    report = run_simulated_mission(scenario, seed, figures=False, sim_loop=sim_loop)
-    return {"mission_wall_per_sim_s": report["wall_time_s"] / report["sim_time_s"],
-            "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"]))}
+    profile = sim_loop == "lockstep"
+    report = run_simulated_mission(scenario, seed, figures=False, sim_loop=sim_loop, profile=profile)
+    out = {"mission_wall_per_sim_s": report["wall_time_s"] / report["sim_time_s"],
+           "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"]))}
+    if profile:
+        total = report["profile"]["total"]
+        out.update({f"mission_{k}": float(v) for k, v in total.items() if k.startswith("ms_per_sim_s_")})
+    return out
 
 
 def run_benchmarks(repeats: int = 30, seed: int = 0, mission: bool = True) -> dict[str, Any]:

@@ -77,6 +77,22 @@ def _print_report(report: dict[str, Any], out: Path, console: Console) -> None:
     console.print(f"{verdict}  sim {report['sim_time_s']:.1f} s, wall {report['wall_time_s']:.1f} s → {out / 'report.json'}")
 
 
+def _print_profile(profile: dict[str, Any], console: Console) -> None:
+    from rich.table import Table
+
+    from flyanchor.mission.profiling import PROFILE_PARTS
+
+    parts = (*PROFILE_PARTS, "stack")
+    t = Table(title="where the wall time went (ms of wall per simulated second)", title_justify="left")
+    for col in ("phase", "sim [s]", "wall / sim", "frames / sim s", *parts):
+        t.add_column(col)
+    rows = [*profile["phases"].items(), ("total", profile["total"])]
+    for name, f in rows:
+        t.add_row(name, _fmt(f["sim_s"], 1), _fmt(f.get("wall_per_sim_s"), 2), _fmt(f.get("frames_per_sim_s"), 1),
+                  *(_fmt(f.get(f"ms_per_sim_s_{k}"), 0) for k in parts))
+    console.print(t)
+
+
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.mission.progress import MissionProgress
 
@@ -90,13 +106,20 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     record = _checked_options(args, console)
     if record is False:
         return 2
+    if args.profile and (args.link != "sim" or args.sim_loop != "lockstep"):
+        console.print(f"[red]--profile: needs --link sim --sim-loop lockstep, got --link {args.link} --sim-loop "
+                      f"{args.sim_loop}[/red]", highlight=False, soft_wrap=True)
+        return 2
     with MissionProgress(console, f"flyanchor run {args.scene} seed {args.seed} ({args.detector})") as display:
         report = run_simulated_mission(args.scene, args.seed, detector=args.detector, link=args.link,
                                        camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
                                        mission_config=args.mission, out_dir=out,
                                        record=record, figures=not args.no_figures, progress=display.message,
-                                       display=display, realtime=args.realtime, sim_loop=args.sim_loop)
+                                       display=display, realtime=args.realtime, sim_loop=args.sim_loop,
+                                       profile=args.profile)
     _print_report(report, out, console)
+    if report.get("profile"):
+        _print_profile(report["profile"], console)
     files = report.get("outputs", {})
     console.print(f"outputs in {out}: report.json, {', '.join(files.get('figures', []))}"
                   f"{', ' + files['recording'] if files.get('recording') else ''}")
@@ -141,6 +164,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     p.add_argument("--realtime", action="store_true",
                    help="pace the simulation to the wall clock (1 simulated second per second; slower where the CPU "
                         "cannot keep up, see report.json 'realtime'); the results are the same as without")
+    p.add_argument("--profile", action="store_true",
+                   help="report.json 'profile': where the wall time went, phase by phase (physics parts, renders, the "
+                        "stack); lock-step sim only")
     p.add_argument("--hardware", metavar="CONFIG", default=None,
                    help="run on real devices with this hardware registry YAML instead of a scene (see config/hardware.example.yaml)")
     p.add_argument("--yes", action="store_true", help="with --hardware: skip the confirmation prompt")

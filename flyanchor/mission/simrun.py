@@ -145,7 +145,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           figures: bool = True, mission_config: Any = None, world_config: Any = None,
                           progress: Callable[[str], None] | None = None,
                           display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
-                          sim_loop: str = "lockstep", detector_threads: int | None = None) -> dict[str, Any]:
+                          sim_loop: str = "lockstep", detector_threads: int | None = None,
+                          profile: bool = False) -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
@@ -166,6 +167,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     report's ``sim_loop``; ``udp`` is always lock-step). ``detector_threads``: ONNX Runtime intra-op
     threads of a YOLO detector (None: its default, one per core; ``flyanchor eval`` workers pin it to 1).
     The report's ``versions`` (:func:`~flyanchor.mission.versions.collect_versions`) says what it ran with.
+    ``profile``: the report's ``profile`` says where the wall time went, phase by phase
+    (:class:`~flyanchor.mission.profiling.MissionProfiler`; lock-step ``sim`` link only).
     """
     check_link(link)
     check_sim_loop(sim_loop)
@@ -174,6 +177,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     if detector_threads is not None and (isinstance(detector_threads, bool) or not isinstance(detector_threads, int)
                                          or detector_threads < 1):
         raise ValueError(f"detector_threads must be None or an integer >= 1, got {detector_threads!r}")
+    if profile and (link != "sim" or sim_loop != "lockstep"):
+        raise ValueError(f"profile needs link 'sim' and sim_loop 'lockstep', got link {link!r}, sim_loop {sim_loop!r}")
     if record is not None and out_dir is None:
         raise ValueError("record needs out_dir (where recording.mcap goes)")
     det_name, model_path = resolve_detector_spec(detector)
@@ -225,6 +230,12 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         recorder.attach(rig, runner)
         if display is not None:
             display.attach(rig, runner)
+        profiler = None
+        if profile:
+            from flyanchor.mission.profiling import MissionProfiler
+
+            profiler = MissionProfiler()
+            profiler.attach(rig, runner)
         interrupted: BaseException | None = None
         diverged = False
         try:
@@ -265,6 +276,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
             report["interrupted"] = True
         report["safe_state"] = safe_state
         report["realtime"] = pacer.summary() if pacer is not None else None
+        if profiler is not None:
+            report["profile"] = profiler.summary()
         report["recording"] = {"frames": recorder.frames_recorded, "messages": dict(writer.message_count)} if writer else None
         if out is not None:
             trace.save_npz(out / "trace.npz")

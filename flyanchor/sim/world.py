@@ -58,6 +58,10 @@ from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
 from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
 
 
+#: The parts of :meth:`SimWorld.step` timed into :attr:`SimWorld.step_timing`, in the order they run.
+STEP_TIMING_PARTS: tuple[str, ...] = ("drones", "coupling", "mujoco", "wires", "sensors")
+
+
 class SimulationDiverged(RuntimeError):
     """The physics blew up (a wire's tension or the MuJoCo state is no longer finite): the run cannot
     go on. The message names the wire or body, the simulated time and the last finite values."""
@@ -214,8 +218,9 @@ class SimWorld:
         self.dt = float(self.model.opt.timestep)
         self.t = 0.0
         self._step_count = 0
-        #: Wall time [s] spent per phase of :meth:`step` (keys ``drones``, ``coupling``, ``mujoco``,
-        #: ``wires``, ``sensors``), accumulated while this is a dict (``flyanchor.bench``); None: not timed.
+        #: Wall time [s] spent per phase of :meth:`step` (:data:`STEP_TIMING_PARTS`) and in the D455 renders
+        #: of :meth:`render_camera_frame` (``render``; ``frames``: their count), accumulated while this is a
+        #: dict (``flyanchor.bench``, :class:`flyanchor.mission.profiling.MissionProfiler`); None: not timed.
         self.step_timing: dict[str, float] | None = None
         cam = self.scenario.sensors.camera
         self.camera = D455Camera(
@@ -488,8 +493,14 @@ class SimWorld:
         pose ``T_world_cubix_true`` (4, 4) in ``data`` (the head's kinematics)."""
         if not self.camera.due(t_s):
             return None
-        return self.finish_camera_frame(self.render_camera_raw(data, wire_nodes_world), T_world_cubix_true,
-                                        T_world_cubix_t265)
+        tm = self.step_timing
+        t0 = time.perf_counter() if tm is not None else 0.0
+        frame = self.finish_camera_frame(self.render_camera_raw(data, wire_nodes_world), T_world_cubix_true,
+                                         T_world_cubix_t265)
+        if tm is not None:
+            tm["render"] = tm.get("render", 0.0) + (time.perf_counter() - t0)
+            tm["frames"] = tm.get("frames", 0.0) + 1.0
+        return frame
 
     def render_camera_raw(self, data: mujoco.MjData, wire_nodes_world: list[NDArray[np.float64]],
                           camera: D455Camera | None = None) -> RawRgbd:
