@@ -71,3 +71,20 @@ def test_shipped_mission_example_is_the_documented_default_and_loads(tmp_path) -
     # the CLI refuses it before building a world (exit 2, the error names file and field)
     assert main(["run", "cliff", "--mission", str(bad), "--detector", "oracle", "--no-record", "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o" / "report.json").exists()
+
+
+@pytest.mark.parametrize("field, value", [("t_max_n", 181.0), ("t_max_n", 5000.0), ("max_length_m", 5.4)])
+def test_config_check_refuses_a_winch_beyond_cubix_limits(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                          field: str, value: float) -> None:
+    """The wire drive's tension and wire length are bounded by CubiX's (flyanchor.limits)."""
+    from flyanchor.limits import CUBIX_MAX_TENSION_N, CUBIX_MAX_WIRE_LENGTH_M
+
+    bad = tmp_path / "winch.yaml"
+    bad.write_text(f"wire_drive:\n  {field}: {value}\n", encoding="utf-8")
+    assert main(["config-check", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert f"wire_drive.{field}" in out and str(value).rstrip("0").rstrip(".") in out
+    limit = CUBIX_MAX_TENSION_N if field == "t_max_n" else CUBIX_MAX_WIRE_LENGTH_M
+    ok = tmp_path / "ok.yaml"
+    ok.write_text(f"wire_drive:\n  {field}: {limit}\n", encoding="utf-8")
+    assert main(["config-check", str(ok)]) == 0

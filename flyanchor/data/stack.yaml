@@ -150,9 +150,9 @@ pid:
 # winches and wire statics
 wire_drive:
   t_min_n: 5.0  # Smallest tension kept on a wire in use, so it stays taut [N].
-  t_max_n: 180.0  # Largest continuous winch tension [N] (paper: 18 kgf).
-  max_length_m: 5.3  # Wire stored on one winch [m].
-  max_speed_mps: 0.242  # Largest winding speed [m/s].
+  t_max_n: 180.0  # Largest continuous winch tension [N] (paper: 18 kgf; at most CubiX's).
+  max_length_m: 5.3  # Wire stored on one winch [m] (at most CubiX's).
+  max_speed_mps: 0.242  # Largest winding speed [m/s] (at most CubiX's).
   mass_kg: 10.0  # Mass of the robot body [kg].
   gravity_mps2: 9.80665  # Gravitational acceleration [m/s²].
   p_body_com: [0.0, 0.0, 0.0]  # Centre of mass [m; body frame].

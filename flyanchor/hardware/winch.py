@@ -26,6 +26,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from flyanchor import limits
 from flyanchor.hardware.protocols import WinchDrive
 from flyanchor.sensors import WinchState
 
@@ -44,9 +45,9 @@ __all__ = [
 ]
 
 #: CubiX winch hardware limits: continuous tension [N], wire on the drum [m], speed [m/s].
-CUBIX_MAX_TENSION_N: float = 180.0
-CUBIX_MAX_LENGTH_M: float = 5.3
-CUBIX_MAX_SPEED_MPS: float = 0.242
+CUBIX_MAX_TENSION_N: float = limits.CUBIX_MAX_TENSION_N
+CUBIX_MAX_LENGTH_M: float = limits.CUBIX_MAX_WIRE_LENGTH_M
+CUBIX_MAX_SPEED_MPS: float = limits.CUBIX_MAX_WINCH_SPEED_MPS
 
 ENTRY_POINT_GROUP = "flyanchor.winch_backends"
 

@@ -23,6 +23,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from flyanchor.limits import CUBIX_MAX_TENSION_N, CUBIX_MAX_WIRE_LENGTH_M
+
 __all__ = ["GOALS", "error_report", "evaluate", "stats", "summarise_evaluation", "summarise_runs"]
 
 #: Goals of the issue: (figure, statistic, comparison, bound).
@@ -31,8 +33,8 @@ GOALS: dict[str, tuple[str, str, str, float]] = {
     "target_position_error_m": ("target_position_error_m", "median", "<=", 0.02),
     "target_axis_error_deg": ("target_axis_error_deg", "median", "<=", 3.0),
     "anchor_position_rmse_m": ("anchor_position_rmse_m", "max", "<=", 0.05),
-    "max_tension_n": ("max_tension_n", "max", "<=", 180.0),
-    "max_paid_out_m": ("max_paid_out_m", "max", "<=", 5.3),
+    "max_tension_n": ("max_tension_n", "max", "<=", CUBIX_MAX_TENSION_N),
+    "max_paid_out_m": ("max_paid_out_m", "max", "<=", CUBIX_MAX_WIRE_LENGTH_M),
 }
 
 

@@ -26,6 +26,7 @@ from flyanchor.anchor_control.pid import AnchorPid
 from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
 from flyanchor.frames import invert_transform
+from flyanchor.limits import CUBIX_MAX_WINCH_SPEED_MPS, CUBIX_MAX_WIRE_LENGTH_M
 from flyanchor.mission.errors import PhaseFailure
 from flyanchor.mission.rig import Rig, head_angles_to
 from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
@@ -69,13 +70,13 @@ class MissionConfig(BaseModel):
     lock_tension_n: float = Field(20.0, gt=0.0, description="winch tension that locks the anchor [N]: the drone hanging on its tail (motors off) is drawn in by the slow winding until its hook catches at the crossing; then the tension rises to this and the wire is held")
     tying_stall_s: float = Field(3.0, gt=0.0, description="the tying flight ends when the drone, heading for its last waypoint, has not come closer for this long (the wire holds it: the loop has closed on the bar; or it overshot); it then holds at its closest approach to that waypoint [s]")
     tying_stall_progress_m: float = Field(0.02, gt=0.0, description="progress toward the last waypoint that counts as moving [m]")
-    wind_speed_mps: float = Field(0.1, gt=0.0, le=0.242, description="winding speed while tensioning [m/s]")
+    wind_speed_mps: float = Field(0.1, gt=0.0, le=CUBIX_MAX_WINCH_SPEED_MPS, description="winding speed while tensioning [m/s]")
     take_up_tension_n: float = Field(1.0, gt=0.0, description="winch tension at which the slack between the exit and the target is taken up: the winch holds and the drone winds its tail (stack tail_wind) [N]")
     hang_tension_n: float = Field(1.0, gt=0.0, description="winch tension at which the slack between the exit and the target is taken up: the drone's motors go off and it hangs on its tail, and the winch winds on slowly (keep_taut_speed_mps) toward lock_tension_n [N]")
-    keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=0.242, description="a locked wire that falls below keep_taut_tension_n while the others are tied is wound in at this speed [m/s] (also the slow winding that draws a hanging drone in to its crossing)")
+    keep_taut_speed_mps: float = Field(0.02, gt=0.0, le=CUBIX_MAX_WINCH_SPEED_MPS, description="a locked wire that falls below keep_taut_tension_n while the others are tied is wound in at this speed [m/s] (also the slow winding that draws a hanging drone in to its crossing)")
     keep_taut_tension_n: float = Field(5.0, gt=0.0, description="a locked wire below this tension while the others are tied is wound in slowly [N]; below lock_tension_n, since the caught knot holds without it (two front wires kept at the 20 N lock tension dragged CubiX 0.7 m across the ground in four_frames, seed 0)")
     keep_taut_hysteresis: float = Field(1.5, ge=1.0, description="... until its tension is back above keep_taut_tension_n times this, then held [-]")
-    draw_in_max_m: float = Field(2.0, gt=0.0, le=5.3, description="after the motors go off, the winch draws the hanging drone in by at most this much wire while waiting for lock_tension_n; past it the tie has failed (the hook never caught: the wire pulls through) [m]")
+    draw_in_max_m: float = Field(2.0, gt=0.0, le=CUBIX_MAX_WIRE_LENGTH_M, description="after the motors go off, the winch draws the hanging drone in by at most this much wire while waiting for lock_tension_n; past it the tie has failed (the hook never caught: the wire pulls through) [m]")
     lock_settle_s: float = Field(1.0, ge=0.0, description="after the motors go off (the winch holding), the drone settles on its wire this long; then the wire is locked once it holds lock_tension_n, wound in at keep_taut_speed_mps until it does [s]")
     slip_tension_n: float = Field(2.0, gt=0.0, description="while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target")
     slip_time_s: float = Field(0.5, gt=0.0, description="see slip_tension_n [s]")
@@ -410,7 +411,7 @@ class MissionRunner:
         """Pay out the wire, take off one by one, recognise each anchor (init-frame gating) and re-observe it at rest."""
         for a in side:
             self._enter(f"launch anchor {a.index}")
-            self.rig.winches[a.index].command_length(self._wire_need[a.index], 0.242)
+            self.rig.winches[a.index].command_length(self._wire_need[a.index], CUBIX_MAX_WINCH_SPEED_MPS)
             self._until("pay out", lambda a=a: self.rig.winches[a.index].read().paid_out_m >= self._wire_need[a.index] - 0.01, [], a.index)
             T_init = self._T_world_cubix() @ self.rig.T_cubix_init(a.index)
             self._aim(T_init[:3, 3] + T_init[:3, 2] * self.config.hover_height_m)

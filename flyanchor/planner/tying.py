@@ -68,6 +68,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
 from flyanchor.frames import invert_transform, transform_points
+from flyanchor.limits import CUBIX_MAX_WIRE_LENGTH_M
 from flyanchor.validate import check_in_range, check_points, check_positive, check_transform, check_vector
 
 #: Number of waypoints of the tying path (j = 0..5, as in the paper).
@@ -416,7 +417,7 @@ def check_wire_budget(
     path_world: ArrayLike,
     p_world_wire_exit: ArrayLike,
     paid_out_m: float,
-    max_wire_m: float = 5.3,
+    max_wire_m: float = CUBIX_MAX_WIRE_LENGTH_M,
     slack_factor: float = 1.1,
     p_world_bar: ArrayLike | None = None,
     bar_diameter_m: float = 0.0,

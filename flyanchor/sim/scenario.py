@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from flyanchor.config_loader import ConfigError, load_model
+from flyanchor.limits import CUBIX_MAX_TENSION_N
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
@@ -41,7 +42,7 @@ Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,47}$")]
 #: Gravity magnitude used for the mass limit [m/s²].
 G_MPS2: float = 9.81
 #: Continuous tension limit of one CubiX winch [N] (paper: 180 N).
-WINCH_MAX_TENSION_N: float = 180.0
+WINCH_MAX_TENSION_N: float = CUBIX_MAX_TENSION_N
 #: Heaviest CubiX one winch can lift [kg]: 180 N / g ≈ 18.35 kg.
 MAX_LIFTABLE_MASS_KG: float = WINCH_MAX_TENSION_N / G_MPS2
 #: Helipad indices: 0 = +y face front (+x), 1 = +y face rear, 2 = −y face front, 3 = −y face rear.

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from flyanchor.limits import CUBIX_MAX_TENSION_N, CUBIX_MAX_WINCH_SPEED_MPS, CUBIX_MAX_WIRE_LENGTH_M
 from flyanchor.validate import check_in_range, check_positive
 
 
@@ -29,10 +30,10 @@ class WinchParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    max_length_m: float = Field(5.3, gt=0.0, le=100.0, description="Wire stored on the drum, i.e. the largest paid-out length [m].")
+    max_length_m: float = Field(CUBIX_MAX_WIRE_LENGTH_M, gt=0.0, le=100.0, description="Wire stored on the drum, i.e. the largest paid-out length [m].")
     min_length_m: float = Field(0.02, ge=0.0, le=1.0, description="Shortest paid-out length (wire end stays just outside the exit) [m].")
-    max_speed_mps: float = Field(0.242, gt=0.0, le=10.0, description="Largest pay-out / winding speed [m/s].")
-    tension_limit_n: float = Field(180.0, gt=0.0, le=10000.0, description="Largest continuous tension; winding stalls here [N].")
+    max_speed_mps: float = Field(CUBIX_MAX_WINCH_SPEED_MPS, gt=0.0, le=10.0, description="Largest pay-out / winding speed [m/s].")
+    tension_limit_n: float = Field(CUBIX_MAX_TENSION_N, gt=0.0, le=10000.0, description="Largest continuous tension; winding stalls here [N].")
     knee_fraction: float = Field(0.8, gt=0.0, le=1.0, description="Fraction of the limit above which the winding speed drops linearly to 0 [-].")
     slip: bool = Field(False, description="Pay out (drum slips) while the tension exceeds the limit.")
 

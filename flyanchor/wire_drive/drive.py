@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from flyanchor.frames import transform_points
+from flyanchor.limits import CUBIX_MAX_WINCH_SPEED_MPS
 from flyanchor.validate import check_points, check_positive, check_transform, check_vector
 from flyanchor.wire_drive.statics import WireDriveConfig, gravity_wrench, solve_tensions, structure_matrix
 
@@ -40,9 +41,9 @@ class DriveConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    speed_mps: float = Field(0.06, gt=0.0, le=0.242, description="Speed of the body's reference position along a move [m/s] (the winches wind at ≤ 0.242 m/s).")
+    speed_mps: float = Field(0.06, gt=0.0, le=CUBIX_MAX_WINCH_SPEED_MPS, description="Speed of the body's reference position along a move [m/s] (the winches wind at ≤ 0.242 m/s).")
     gain_per_s: float = Field(1.5, gt=0.0, le=20.0, description="Feedback gain from length error to winch speed [1/s].")
-    max_winch_speed_mps: float = Field(0.12, gt=0.0, le=0.242, description="Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.")
+    max_winch_speed_mps: float = Field(0.12, gt=0.0, le=CUBIX_MAX_WINCH_SPEED_MPS, description="Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.")
     compliance_m_per_n: float = Field(0.001, ge=0.0, le=0.1, description="Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).")
     max_compliance_m: float = Field(0.15, ge=0.0, le=1.0, description="Largest length correction the compliance may make [m].")
     tension_damping_m_per_n: float = Field(4e-5, ge=0.0, le=1e-2, description="Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.")

@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from scipy.optimize import lsq_linear, minimize
 
 from flyanchor.frames import transform_points
+from flyanchor.limits import CUBIX_MAX_TENSION_N, CUBIX_MAX_WINCH_SPEED_MPS, CUBIX_MAX_WIRE_LENGTH_M
 from flyanchor.validate import check_matrix, check_points, check_positive, check_transform, check_vector
 
 #: Standard gravity [m/s²].
@@ -52,9 +53,9 @@ class WireDriveConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     t_min_n: float = Field(5.0, ge=0.0, description="Smallest tension kept on a wire in use, so it stays taut [N].")
-    t_max_n: float = Field(180.0, gt=0.0, description="Largest continuous winch tension [N] (paper: 18 kgf).")
-    max_length_m: float = Field(5.3, gt=0.0, description="Wire stored on one winch [m].")
-    max_speed_mps: float = Field(0.242, gt=0.0, description="Largest winding speed [m/s].")
+    t_max_n: float = Field(CUBIX_MAX_TENSION_N, gt=0.0, le=CUBIX_MAX_TENSION_N, description="Largest continuous winch tension [N] (paper: 18 kgf; at most CubiX's).")
+    max_length_m: float = Field(CUBIX_MAX_WIRE_LENGTH_M, gt=0.0, le=CUBIX_MAX_WIRE_LENGTH_M, description="Wire stored on one winch [m] (at most CubiX's).")
+    max_speed_mps: float = Field(CUBIX_MAX_WINCH_SPEED_MPS, gt=0.0, le=CUBIX_MAX_WINCH_SPEED_MPS, description="Largest winding speed [m/s] (at most CubiX's).")
     mass_kg: float = Field(10.0, gt=0.0, description="Mass of the robot body [kg].")
     gravity_mps2: float = Field(G_MPS2, gt=0.0, description="Gravitational acceleration [m/s²].")
     p_body_com: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="Centre of mass [m; body frame].")
