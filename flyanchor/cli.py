@@ -205,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args, console))
     except ConfigError as exc:
-        console.print(f"[red]config error[/red]\n{exc}", highlight=False)
+        console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
         return 2
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/yellow]")

@@ -14,6 +14,7 @@ The work is done by :func:`flyanchor.mission.simrun.run_simulated_mission`.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -38,15 +39,41 @@ def recording_config_from_args(args: argparse.Namespace) -> Any:
     return RecordingConfig(camera_rate_hz=args.record_camera_hz, state_rate_hz=args.record_state_hz)
 
 
+def check_run_numbers(args: argparse.Namespace) -> None:
+    """``ValueError`` naming the option and its value when ``--seed`` (if any) is not an integer ≥ 0 or
+    a rate (``--camera-rate-hz``, ``--record-camera-hz``, ``--record-state-hz``) is not a finite
+    number > 0 [Hz]."""
+    seed = getattr(args, "seed", None)
+    if seed is not None and seed < 0:
+        raise ValueError(f"--seed: must be an integer >= 0, got {seed}")
+    for flag in ("camera_rate_hz", "record_camera_hz", "record_state_hz"):
+        v = getattr(args, flag, None)
+        if v is not None and not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"--{flag.replace('_', '-')}: must be a finite number > 0 [Hz], got {v}")
+
+
 def _checked_options(args: argparse.Namespace, console: Console) -> Any:
-    """Check ``--link``, ``--detector`` and the recording options before anything is built: the
-    recording config (None with ``--no-record``), or False after printing why they cannot run."""
+    """Check the numbers, ``--link``, ``--detector``, the output folder and the recording options before
+    anything is built: the recording config (None with ``--no-record``), or False after printing why
+    they cannot run."""
     try:
+        check_run_numbers(args)
+        out = getattr(args, "out", None)
+        if out is not None and Path(out).exists() and not Path(out).is_dir():
+            raise ValueError(f"--out {out}: exists and is not a folder")
         check_link(args.link)
         resolve_detector_spec(args.detector)
+        if getattr(args, "config", None) is not None:  # validated before anything is shown or built
+            from flyanchor.config import load_stack_config
+
+            load_stack_config(args.config)
+        if getattr(args, "mission", None) is not None:
+            from flyanchor.mission.runner import load_mission_config
+
+            load_mission_config(args.mission)
         return recording_config_from_args(args)
     except (ValueError, FileNotFoundError) as exc:
-        console.print(f"[red]{exc}[/red]", highlight=False)
+        console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
         return False
 
 

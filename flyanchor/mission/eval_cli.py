@@ -53,7 +53,7 @@ def _print_document(doc: dict[str, Any], out: str, console: Console) -> None:
 
 
 def cmd_eval(args: argparse.Namespace, console: Console) -> int:
-    from flyanchor.mission.cli import recording_config_from_args
+    from flyanchor.mission.cli import check_run_numbers, recording_config_from_args
     from flyanchor.mission.eval_parallel import (
         RunSpec,
         dask_client,
@@ -73,6 +73,7 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
 
     scenes = list(args.scenes) or ["four_frames"]
     try:
+        check_run_numbers(args)
         check_link(args.link)
         check_sim_loop(args.sim_loop)
         resolve_detector_spec(args.detector)
