@@ -51,6 +51,9 @@ def test_example_config_is_valid() -> None:
 
 @pytest.mark.parametrize("edit, field, value", [
     (lambda d: d["drones"][0].update(address="192.168.50.300"), "drones[0].address", "192.168.50.300"),
+    (lambda d: d["drones"][0].update(address="255.255.255.255"), "drones[0].address", "255.255.255.255"),
+    (lambda d: d["drones"][1].update(address="0.0.0.0"), "drones[1].address", "0.0.0.0"),
+    (lambda d: d["drones"][0].update(address="224.0.0.1"), "drones[0].address", "224.0.0.1"),
     (lambda d: d["drones"][1].update(helipad=7), "drones[1].helipad", "7"),
     (lambda d: d["drones"][1].update(name="anchor0"), "drones[1].name", "anchor0"),
     (lambda d: d["drones"][0].update(winch_exit="exit_side_9"), "drones[0].winch_exit", "exit_side_9"),

@@ -104,9 +104,13 @@ class DroneEntry(BaseModel):
     @classmethod
     def _ipv4(cls, v: str) -> str:
         try:
-            return str(ipaddress.IPv4Address(v))
+            addr = ipaddress.IPv4Address(v)
         except (ipaddress.AddressValueError, ValueError):
             raise ValueError("must be an IPv4 address such as 192.168.50.11") from None
+        if addr.is_unspecified or addr.is_multicast or addr.is_reserved or addr == ipaddress.IPv4Address("255.255.255.255"):
+            raise ValueError("must be one drone's unicast IPv4 address such as 192.168.50.11, not an "
+                             "unspecified, broadcast, multicast or reserved one")
+        return str(addr)
 
 
 class CameraEntry(BaseModel):
