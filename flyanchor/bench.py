@@ -325,10 +325,10 @@ def run_benchmarks(repeats: int = 30, seed: int = 0, mission: bool = True) -> di
     from flyanchor.detector.onnx_detector import detector_benchmark
 
     out.update(detector_benchmark())
-    from flyanchor.detector.onnx_detector import rect_model_path
+    from flyanchor.detector.onnx_detector import square_model_path
 
-    rect = detector_benchmark(rect_model_path(), repeats=repeats)
-    out["detector_rect_ms_median"] = rect["detector_ms_median"]  # the same network, the letterbox padding cut off
+    square = detector_benchmark(square_model_path(), repeats=repeats)
+    out["detector_square_ms_median"] = square["detector_ms_median"]  # the same network with the 320 × 320 letterbox
     if mission:
         out.update(mission_benchmark())
     return out

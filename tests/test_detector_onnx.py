@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from flyanchor.detector.dataset import load_image, read_yolo_labels
-from flyanchor.detector.onnx_detector import YoloOnnxDetector, box_iou, default_model_path
+from flyanchor.detector.onnx_detector import YoloOnnxDetector, box_iou, default_model_path, rect_model_path, square_model_path
 from flyanchor.recognition.detection import Detection, Detector
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SAMPLES = MODELS / "samples"
-MODEL = default_model_path()
+MODEL = square_model_path()  # the trained export
 RECT_MODEL = MODELS / "flyanchor_yolo11n_320x192.onnx"
 SAMPLE_IMAGES = sorted(p for p in (SAMPLES / "images" / "test").iterdir() if p.suffix in (".jpg", ".png")) if (SAMPLES / "images" / "test").is_dir() else []
 #: Labelled objects smaller than this (shorter box side, render pixels) are not required to be found.
@@ -115,6 +115,11 @@ def test_threads_that_sleep_between_operators_give_the_same_boxes(detector: Yolo
         assert len(a[0]) > 0
 
 
+def test_the_shipped_detector_is_the_rectangular_model() -> None:
+    assert default_model_path() == rect_model_path() == RECT_MODEL and RECT_MODEL.is_file()
+    assert MODEL.name == "flyanchor_yolo11n_320.onnx" and MODEL.is_file()
+
+
 def test_the_rectangular_model_finds_the_square_models_boxes(detector: YoloOnnxDetector) -> None:
     """``models/flyanchor_yolo11n_320x192.onnx`` (the shipped network with the letterbox padding cut off,
     ``scripts/rect_model.py``) takes the image at the same scale and finds the same boxes: every box
@@ -139,3 +144,24 @@ def test_the_rectangular_model_finds_the_square_models_boxes(detector: YoloOnnxD
                 assert iou[k] >= (0.85 if edge else 0.95) and abs(same[k].score - d.score) <= 0.1, (path.name, a, d, same[k], iou[k])
                 matched += 1
     assert matched >= 8
+
+
+def test_the_shipped_models_are_checked_by_their_sha256(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """--detector yolo runs the shipped file only if it is byte for byte the one in the model card;
+    a modified copy is refused by name, and runs when passed as the user's own model path."""
+    from flyanchor.detector import onnx_detector
+    from flyanchor.detector.onnx_detector import SHIPPED_MODEL_SHA256, check_shipped_model
+    from flyanchor.mission.simrun import resolve_detector_spec
+
+    for name in SHIPPED_MODEL_SHA256:
+        assert check_shipped_model(MODELS / name) == MODELS / name
+    assert SHIPPED_MODEL_SHA256[RECT_MODEL.name] in (MODELS / "MODEL_CARD.md").read_text(encoding="utf-8")
+    modified = tmp_path / RECT_MODEL.name
+    data = bytearray(RECT_MODEL.read_bytes())
+    data[-1] ^= 0x01
+    modified.write_bytes(bytes(data))
+    monkeypatch.setattr(onnx_detector, "default_model_path", lambda: modified)
+    with pytest.raises(ValueError, match="sha256") as err:
+        resolve_detector_spec("yolo")
+    assert str(modified) in str(err.value)
+    assert resolve_detector_spec(str(modified)) == (str(modified), modified)  # the user's own model

@@ -125,7 +125,7 @@ def test_default_detector_is_the_shipped_yolo_model() -> None:
     from flyanchor.mission.simrun import resolve_detector_spec
 
     name, path = resolve_detector_spec("yolo")
-    assert name == "yolo" and path is not None and path.name == "flyanchor_yolo11n_320.onnx" and path.is_file()
+    assert name == "yolo" and path is not None and path.name == "flyanchor_yolo11n_320x192.onnx" and path.is_file()
     assert resolve_detector_spec("oracle") == ("oracle", None)
     with pytest.raises(FileNotFoundError, match="missing.onnx"):
         resolve_detector_spec("missing.onnx")

@@ -26,6 +26,7 @@ _LAZY = {
     "detector_benchmark": "flyanchor.detector.onnx_detector",
     "default_model_path": "flyanchor.detector.onnx_detector",
     "rect_model_path": "flyanchor.detector.onnx_detector",
+    "square_model_path": "flyanchor.detector.onnx_detector",
     "OracleDetector": "flyanchor.detector.oracle",
     "OracleConfig": "flyanchor.detector.oracle",
     "DatasetConfig": "flyanchor.detector.dataset",

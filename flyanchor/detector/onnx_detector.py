@@ -21,6 +21,7 @@ when ``imgsz`` is absent. A missing, corrupt or foreign model raises :class:`Fil
 from __future__ import annotations
 
 import ast
+import hashlib
 import statistics
 import time
 from dataclasses import dataclass
@@ -390,15 +391,44 @@ class YoloOnnxDetector:
         return {"latency_ms_median": statistics.median(times), "latency_ms_p90": float(np.percentile(times, 90))}
 
 
-def default_model_path() -> Path:
-    """The shipped model: ``<repo>/models/flyanchor_yolo11n_320.onnx``."""
+#: sha256 of the shipped model files (``models/MODEL_CARD.md``), by file name.
+SHIPPED_MODEL_SHA256: dict[str, str] = {
+    "flyanchor_yolo11n_320.onnx": "ce5beb402bfe132709db6c43f8dc673ad26b83c7158a4847b4230c2ee0e2627a",
+    "flyanchor_yolo11n_320x192.onnx": "bad9c72c78be3dd21e34e553f040a89a82f30b09567a2ba47f6f594a9749a8a6",
+}
+
+
+def check_shipped_model(path: str | Path) -> Path:
+    """``path`` if its file is the shipped model of that name, byte for byte (its sha256 is in
+    :data:`SHIPPED_MODEL_SHA256`); else ``ValueError`` naming the file and both digests (a modified or
+    damaged file is run only when passed as the user's own model path)."""
+    p = Path(path)
+    want = SHIPPED_MODEL_SHA256.get(p.name)
+    if want is None:
+        raise ValueError(f"{p}: not one of the shipped models {sorted(SHIPPED_MODEL_SHA256)}")
+    got = hashlib.sha256(p.read_bytes()).hexdigest()
+    if got != want:
+        raise ValueError(f"{p}: sha256 {got[:16]}… is not the shipped model's {want[:16]}… (modified or damaged); "
+                         f"pass --detector {p} to run it as your own model")
+    return p
+
+
+def square_model_path() -> Path:
+    """The trained export, 320 × 320 input: ``<repo>/models/flyanchor_yolo11n_320.onnx`` (for frames
+    other than 16:9, which it takes at the scale of their longer side without cutting anything)."""
     return Path(__file__).resolve().parents[2] / "models" / "flyanchor_yolo11n_320.onnx"
 
 
 def rect_model_path() -> Path:
-    """The shipped model with a 192 × 320 (h × w) input, the letterbox padding of a 16:9 frame cut off
-    (``scripts/rect_model.py``): ``<repo>/models/flyanchor_yolo11n_320x192.onnx``."""
-    return default_model_path().with_name("flyanchor_yolo11n_320x192.onnx")
+    """The trained network with a 192 × 320 (h × w) input, the letterbox padding of a 16:9 frame cut off
+    (``scripts/rect_model.py``): ``<repo>/models/flyanchor_yolo11n_320x192.onnx``. A D455 frame of
+    848 × 480 lands in it at the same pixels as in :func:`square_model_path`'s input."""
+    return square_model_path().with_name("flyanchor_yolo11n_320x192.onnx")
+
+
+def default_model_path() -> Path:
+    """The shipped detector (``--detector yolo``): :func:`rect_model_path`, for the D455's 16:9 frames."""
+    return rect_model_path()
 
 
 def detector_benchmark(model_path: str | Path | None = None, repeats: int = 30, width: int = 848, height: int = 480,

@@ -179,10 +179,10 @@ def _make_detector(detector: Any) -> Any:
     if detector == "oracle":
         raise HardwareSetupError("--detector oracle exists only in the simulator (it reads the scene's segmentation); "
                                  "give 'yolo' (the shipped model) or a YOLO ONNX model path")
-    from flyanchor.detector.onnx_detector import YoloOnnxDetector, default_model_path
+    from flyanchor.detector.onnx_detector import YoloOnnxDetector, check_shipped_model, default_model_path
 
-    path = default_model_path() if detector == "yolo" else Path(detector)
     try:
+        path = check_shipped_model(default_model_path()) if detector == "yolo" else Path(detector)
         return YoloOnnxDetector(path)
     except (FileNotFoundError, ValueError) as exc:
         raise HardwareSetupError(f"--detector {detector!r}: {exc}") from exc

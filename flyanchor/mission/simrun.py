@@ -96,13 +96,13 @@ def resolve_detector_spec(spec: DetectorSpec) -> tuple[str, Path | None]:
     if isinstance(spec, (str, Path)) and str(spec) == "oracle":
         return "oracle", None
     if isinstance(spec, (str, Path)) and str(spec) == "yolo":
-        from flyanchor.detector.onnx_detector import default_model_path
+        from flyanchor.detector.onnx_detector import check_shipped_model, default_model_path
 
         path = default_model_path()
         if not path.is_file():
             raise FileNotFoundError(f"detector 'yolo': the shipped model {path} is missing (run from a checkout with models/, "
                                     f"or pass --detector PATH)")
-        return "yolo", path
+        return "yolo", check_shipped_model(path)
     if isinstance(spec, (str, Path)) and str(spec):
         path = Path(spec)
         if not path.is_file():
