@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.flyanchor-installed
 OUT    ?= out/run
 SEED   ?= 0
 
-.PHONY: run test bench lock clean
+.PHONY: run test test-fast bench lock clean
 
 # Debian libraries: EGL + Mesa for MuJoCo's headless rendering. Installed only when missing and root.
 SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgbm1 libusb-1.0-0
@@ -29,6 +29,10 @@ run: $(STAMP)
 ## Run the test suite.
 test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest
+
+## The test suite without the tests marked slow (whole missions, real UDP links, long simulations).
+test-fast: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -m "not slow"
 
 ## Benchmarks (installs the optional Open3D comparison).
 bench: $(STAMP)

@@ -8,6 +8,8 @@ import pytest
 
 from flyanchor.bench import SIM_STEP_PHASES, sim_benchmark
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 
 def test_sim_benchmark_reports_both_loops_and_a_breakdown() -> None:
     out = sim_benchmark(sim_s=0.1, render_frames=1, repeats=1)

@@ -11,7 +11,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
+
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
 
 
 def test_sigterm_mid_run_writes_the_report_and_leaves_a_readable_recording(tmp_path: Path) -> None:

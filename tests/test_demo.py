@@ -6,6 +6,8 @@ import pytest
 from flyanchor.config import CameraConfig, StackConfig
 from flyanchor.demo.mission import DemoConfig, DemoMission
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 SMALL = StackConfig(camera=CameraConfig(width_px=424, height_px=240))
 
 

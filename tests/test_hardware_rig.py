@@ -47,6 +47,8 @@ from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
 from flyanchor.synthetic.pointmass_drone import PointMassDroneParams
 from flyanchor.synthetic.raycast import Cylinder, Plane, Raycaster
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "config" / "hardware.example.yaml"
 
 prepare_djitellopy_loopback()  # before any Tello() of this process

@@ -26,6 +26,8 @@ from flyanchor.hardware.tello import TelloLink, parse_state  # noqa: E402
 from flyanchor.sim.tello import TELLO_SIZE_M, TelloDrone, TelloParams, tello_mjcf  # noqa: E402
 from flyanchor.sim.tello_sdk import TelloSdkServer, format_state, prepare_djitellopy_loopback  # noqa: E402
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 # Before any Tello(): DJITelloPy's shared client socket must allow emulators on 127.0.0.N:8889.
 prepare_djitellopy_loopback()
 

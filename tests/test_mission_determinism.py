@@ -17,8 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from flyanchor.mission.eval_store import read_json
+
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
 
 
 def differences(a: Any, b: Any, path: str = "") -> list[str]:

@@ -21,6 +21,8 @@ from flyanchor.mission.errors import PhaseFailure
 from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.sensors import WinchState
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 G = 9.80665
 K_N_PER_M = 4000.0  # wire stiffness (straight-line elastic)
 MASS_KG = 8.0

@@ -25,6 +25,8 @@ import pytest
 
 from flyanchor.mission.simrun import run_simulated_mission
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 CAMERA_HZ = 10.0
 GOALS = {"position_error_m": 0.02, "axis_error_deg": 3.0, "anchor_rmse_m": 0.05, "tension_n": 180.0, "wire_m": 5.3}
 

@@ -32,6 +32,8 @@ from flyanchor.mission.eval_store import EvalInputError, collect_shards
 from flyanchor.mission.evaluate import summarise_runs, write_summary
 from flyanchor.mission.versions import collect_versions
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 ORACLE = RunSpec(scene="", scene_name="", seed=0, detector="oracle")
 
 

@@ -15,6 +15,8 @@ from flyanchor.planner.tying import path_clearance_m
 from flyanchor.sim.scenario import load_scenario, target_capsules
 from flyanchor.sim.world import SimWorld
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 SEED = 10  # the lower limb's tip lies on the unshifted path's climb (truth gap -0.02 m: through it)
 
 

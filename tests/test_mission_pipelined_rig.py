@@ -9,6 +9,8 @@ import pytest
 from flyanchor.mission.pipelined_rig import PipelinedSimRig
 from flyanchor.sim.world import SimWorld
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 PERIOD_S = 1.0 / 30.0
 
 

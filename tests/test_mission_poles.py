@@ -15,6 +15,8 @@ from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.sim.scenario import load_scenario
 from flyanchor.sim.world import SimWorld
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 SEED = 12  # its T265 drifts 2-3 cm along y in the first 40 s
 
 

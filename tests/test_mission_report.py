@@ -33,6 +33,8 @@ from flyanchor.mission.runner import MissionConfig, MissionRunner
 from flyanchor.mission.simrun import run_simulated_mission
 from flyanchor.sim.world import SimWorld, SimWorldConfig
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 SCENE, SEED, CAMERA_HZ = "cliff", 1, 5.0
 FRONT = MissionConfig(scan_aims_cubix=[(2.0, 0.0, 1.4)], recognise_timeout_s=2.0, wire_margin_m=0.0)
 #: Coarser wire segments keep the one flight test fast; what is tested here does not depend on the wire.

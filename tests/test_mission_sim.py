@@ -12,6 +12,8 @@ from flyanchor.mission.sim_rig import SimRig
 from flyanchor.frames import distance_to_line
 from flyanchor.sim.world import SimWorld
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 
 @pytest.fixture(scope="module")
 def cliff() -> SimWorld:

@@ -21,6 +21,8 @@ from flyanchor.mission.simrun import LinkNotAvailable, check_link
 from flyanchor.mission.udp_rig import UdpSimRig
 from flyanchor.sim.world import SimWorld
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 
 def _odom_truth(world: SimWorld, i: int) -> np.ndarray:
     """Drone ``i``'s true position in its odom frame (take-off point and heading) [m]."""

@@ -18,6 +18,8 @@ from flyanchor.sim.tie_judge import judge_tie
 from flyanchor.sim.wire import Capsule, Plane, Wire, WireParams
 from flyanchor.sim.winch import Winch, WinchParams
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 DT = 0.002
 R_BAR = 0.02
 P_BAR = np.array([0.0, 0.0, 2.0])

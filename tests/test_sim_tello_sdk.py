@@ -16,6 +16,8 @@ import pytest
 from flyanchor.sim.tello import TELLO_SIZE_M, TelloDrone, TelloParams, tello_mjcf
 from flyanchor.sim.tello_sdk import TelloSdkServer, format_state, prepare_djitellopy_loopback
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 STATE_RE = re.compile(
     r"^pitch:-?\d+;roll:-?\d+;yaw:-?\d+;vgx:-?\d+;vgy:-?\d+;vgz:-?\d+;templ:-?\d+;temph:-?\d+;tof:\d+;h:-?\d+;"
     r"bat:\d+;baro:-?\d+\.\d\d;time:\d+;agx:-?\d+\.\d\d;agy:-?\d+\.\d\d;agz:-?\d+\.\d\d;\r\n$"

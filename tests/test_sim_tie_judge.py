@@ -16,6 +16,8 @@ from flyanchor.planner.tying import TyingPlanConfig, check_wire_budget, plan_tyi
 from flyanchor.sim.tie_judge import fly_point_mass_drone, judge_tie, wire_geometry, wrap_turns_about
 from flyanchor.sim.wire import Capsule, Plane, Wire, WireParams
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 DT = 0.002
 R_BAR = 0.02
 P_BAR = np.array([0.0, 0.0, 2.0])

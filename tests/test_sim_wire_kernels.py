@@ -15,6 +15,8 @@ import pytest
 
 from flyanchor.sim.wire import Capsule, Plane, Wire, WireParams
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 #: the Wire methods with a compiled kernel and a numpy reference ``<name>_reference``
 COMPILED = ("_predict", "_begin_capsule_contacts", "_capsule_friction", "_collide_capsule", "_self_contact",
             "_project_capsule_contacts")

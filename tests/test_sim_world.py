@@ -6,6 +6,8 @@ import pytest
 from flyanchor.frames import invert_transform
 from flyanchor.sim.world import SimWorld, SimWorldConfig
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 
 @pytest.fixture(scope="module")
 def world() -> SimWorld:

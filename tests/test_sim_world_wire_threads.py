@@ -1,8 +1,11 @@
 """The wires stepped side by side on several threads give the same world, bit for bit, as one thread."""
 
 import numpy as np
+import pytest
 
 from flyanchor.sim.world import SimWorld, SimWorldConfig
+
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
 
 
 def _four_frames_with_a_hanging_drone(wire_threads: int) -> SimWorld:

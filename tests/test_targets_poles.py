@@ -10,6 +10,8 @@ import pytest
 from flyanchor.targets.poles import Pole, PolesConfig, extract_poles, observe_pole, pole_reference
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
 
+pytestmark = pytest.mark.slow  # whole missions, real UDP links or long simulations: `make test-fast` skips them
+
 POSTS_XY = [np.array([2.0, 0.3]), np.array([2.0, 1.3])]  # a frame: posts at the bar's ends
 BAR = (np.array([2.0, 0.8, 1.8]), np.array([0.0, 1.0, 0.0]), 0.02)  # along y, 1.8 m high, r 2 cm
 
