@@ -4,8 +4,10 @@ SIGTERM too; the command then exits with 143 instead of 130."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
+from collections.abc import Iterator
 from types import FrameType
 
 __all__ = ["EXIT_SIGINT", "EXIT_SIGTERM", "Terminated", "exit_code", "raise_on_sigterm"]
@@ -23,12 +25,19 @@ def _raise_terminated(signum: int, frame: FrameType | None) -> None:
     raise Terminated(f"signal {signal.Signals(signum).name}")
 
 
-def raise_on_sigterm() -> bool:
-    """Make SIGTERM raise :class:`Terminated` in the main thread; False (nothing done) elsewhere."""
+@contextlib.contextmanager
+def raise_on_sigterm() -> Iterator[bool]:
+    """Within the ``with`` block SIGTERM raises :class:`Terminated` in the main thread (yields True);
+    the previous handler is restored after it. Elsewhere than in the main thread nothing changes
+    (yields False)."""
     if threading.current_thread() is not threading.main_thread():
-        return False
-    signal.signal(signal.SIGTERM, _raise_terminated)
-    return True
+        yield False
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield True
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def exit_code(exc: KeyboardInterrupt) -> int:
