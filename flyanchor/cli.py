@@ -203,9 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     console = Console()
+    raise_on_sigterm()
     try:
-        with raise_on_sigterm():
-            return int(args.func(args, console))
+        return int(args.func(args, console))
     except ConfigError as exc:
         console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
         return 2

@@ -4,10 +4,8 @@ SIGTERM too; the command then exits with 143 instead of 130."""
 
 from __future__ import annotations
 
-import contextlib
 import signal
 import threading
-from collections.abc import Iterator
 from types import FrameType
 
 __all__ = ["EXIT_SIGINT", "EXIT_SIGTERM", "Terminated", "exit_code", "raise_on_sigterm"]
@@ -25,19 +23,12 @@ def _raise_terminated(signum: int, frame: FrameType | None) -> None:
     raise Terminated(f"signal {signal.Signals(signum).name}")
 
 
-@contextlib.contextmanager
-def raise_on_sigterm() -> Iterator[bool]:
-    """Within the ``with`` block SIGTERM raises :class:`Terminated` in the main thread (yields True);
-    the previous handler is restored after it. Elsewhere than in the main thread nothing changes
-    (yields False)."""
+def raise_on_sigterm() -> bool:
+    """Make SIGTERM raise :class:`Terminated` in the main thread; False (nothing done) elsewhere."""
     if threading.current_thread() is not threading.main_thread():
-        yield False
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
-    try:
-        yield True
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+        return False
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    return True
 
 
 def exit_code(exc: KeyboardInterrupt) -> int:

@@ -25,12 +25,11 @@ def test_sigterm_mid_run_writes_the_report_and_leaves_a_readable_recording(tmp_p
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     try:
         deadline = time.monotonic() + 120.0
-        mcap = out / "recording.mcap"
-        while not (mcap.exists() and mcap.stat().st_size > 200_000):  # the scan's first frames are recorded
+        while not (out / "recording.mcap").exists():  # the mission has started (the recorder is open)
             assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-            assert time.monotonic() < deadline, "the mission did not start within 120 s"
+            assert time.monotonic() < deadline, "the run did not start within 120 s"
             time.sleep(0.2)
-        time.sleep(1.0)
+        time.sleep(3.0)  # a few simulated seconds into the scan
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=120.0)
     finally:
