@@ -12,7 +12,6 @@ from rich.console import Console
 from rich.table import Table
 
 from flyanchor.config_loader import ConfigError
-from flyanchor.interrupts import exit_code, raise_on_sigterm
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -203,15 +202,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     console = Console()
-    raise_on_sigterm()
     try:
         return int(args.func(args, console))
     except ConfigError as exc:
         console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
         return 2
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
+    except KeyboardInterrupt:
         console.print("[yellow]interrupted[/yellow]")
-        return exit_code(exc)
+        return 130
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Union
 
-from flyanchor.interrupts import Terminated
 from flyanchor.mission.recorder import RecordingConfig
 
 __all__ = ["DETECTOR_CHOICES", "LINK_CHOICES", "LinkNotAvailable", "check_link", "resolve_detector_spec", "run_simulated_mission"]
@@ -247,8 +246,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                    "phases": runner.phase_log}
         except BaseException as exc:  # Ctrl-C or a bug: the runner has already stopped safely (its finally)
             interrupted = exc
-            reason = ("interrupted (SIGTERM)" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
-                      if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}")
+            reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
             log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
         safe_state: dict[str, Any] = {}
         try:
