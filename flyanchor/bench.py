@@ -15,7 +15,7 @@ from flyanchor.config import StackConfig
 from flyanchor.frames import make_transform
 from flyanchor.planner.sequencer import WaypointSequencer
 from flyanchor.planner.tying import plan_tying_path_world
-from flyanchor.sim.world import STEP_TIMING_PARTS
+from flyanchor.sim.step_timing import STEP_TIMING_PARTS
 from flyanchor.synthetic.pointmass_drone import PointMassDrone, PointMassDroneParams
 from flyanchor.validate import check_int_at_least, check_positive
 

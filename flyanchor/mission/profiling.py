@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from flyanchor.sim.world import STEP_TIMING_PARTS
+from flyanchor.sim.step_timing import STEP_TIMING_PARTS
 
 __all__ = ["PROFILE_PARTS", "MissionProfiler", "phase_group"]
 

@@ -58,10 +58,6 @@ from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
 from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
 
 
-#: The parts of :meth:`SimWorld.step` timed into :attr:`SimWorld.step_timing`, in the order they run.
-STEP_TIMING_PARTS: tuple[str, ...] = ("drones", "coupling", "mujoco", "wires", "sensors")
-
-
 class SimulationDiverged(RuntimeError):
     """The physics blew up (a wire's tension or the MuJoCo state is no longer finite): the run cannot
     go on. The message names the wire or body, the simulated time and the last finite values."""
@@ -218,7 +214,7 @@ class SimWorld:
         self.dt = float(self.model.opt.timestep)
         self.t = 0.0
         self._step_count = 0
-        #: Wall time [s] spent per phase of :meth:`step` (:data:`STEP_TIMING_PARTS`) and in the D455 renders
+        #: Wall time [s] spent per phase of :meth:`step` (:data:`flyanchor.sim.step_timing.STEP_TIMING_PARTS`) and in the D455 renders
         #: of :meth:`render_camera_frame` (``render``; ``frames``: their count), accumulated while this is a
         #: dict (``flyanchor.bench``, :class:`flyanchor.mission.profiling.MissionProfiler`); None: not timed.
         self.step_timing: dict[str, float] | None = None
