@@ -22,7 +22,7 @@ tension loads the winch.
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import itertools
 import math
 import os
@@ -184,22 +184,6 @@ def default_wire_threads() -> int:
     return os.cpu_count() or 1
 
 
-@dataclass(frozen=True)
-class _WireStep:
-    """One wire's step of a physics step, its ends read beforehand: ``p_world_exit`` (3,) [m; world],
-    ``p_world_anchor`` (3,) [m; world] or None (a hanging drone: a free end), the winch's paid-out
-    length ``paid_out_m`` [m] after ``dt_s`` [s]."""
-
-    wire: Wire
-    dt_s: float
-    p_world_exit: NDArray[np.float64]
-    p_world_anchor: NDArray[np.float64] | None
-    paid_out_m: float
-
-    def __call__(self) -> None:
-        self.wire.step(self.dt_s, self.p_world_exit, self.p_world_anchor, paid_out_m=self.paid_out_m)
-
-
 class SimWorld:
     """One simulated scene. See the module docstring for what the stack may touch."""
 
@@ -312,11 +296,13 @@ class SimWorld:
         d.qvel[dof + 3:dof + 6] *= 0.9
         mujoco.mj_kinematics(m, d)
 
-    def _p_exit(self, i: int) -> NDArray[np.float64]:
-        return self.data.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
+    def _p_exit(self, i: int, data: mujoco.MjData | None = None) -> NDArray[np.float64]:
+        """Wire ``i``'s winch exit (3,) [m; world] in ``data`` (default :attr:`data`)."""
+        return (self.data if data is None else data).site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
 
-    def _p_anchor(self, i: int) -> NDArray[np.float64]:
-        return self.data.site_xpos[self.index.anchor_site_ids[i]].copy()
+    def _p_anchor(self, i: int, data: mujoco.MjData | None = None) -> NDArray[np.float64]:
+        """Drone ``i``'s anchor site (3,) [m; world] in ``data`` (default :attr:`data`)."""
+        return (self.data if data is None else data).site_xpos[self.index.anchor_site_ids[i]].copy()
 
     # -------------------------------------------------------------------------------- stepping
     def step(self) -> None:
@@ -377,7 +363,7 @@ class SimWorld:
             for wire in self.wires:
                 wire.obstacles = [*self.obstacles, cubix]
             state_finite = bool(np.all(np.isfinite(d.qpos)))
-            steps: list[_WireStep] = []
+            paid_out: list[float] = []
             for i, (wire, winch) in enumerate(zip(self.wires, self.winches)):
                 T_exit = wire.tension_at_exit_n
                 if not T_exit <= self.config.diverged_tension_n or not state_finite:  # NaN fails too
@@ -391,9 +377,9 @@ class SimWorld:
                     if hanging[i]:
                         self._follow_wire_end(i)
                 else:
-                    steps.append(_WireStep(wire, h, self._p_exit(i), None if hanging[i] else self._p_anchor(i), L))
-            if steps:
-                self._step_wires_side_by_side(steps, hanging)
+                    paid_out.append(L)
+            if paid_out:
+                self._step_wires_side_by_side(h, paid_out, hanging)
         if tm is not None:
             t1 = time.perf_counter()
             tm["wires"] = tm.get("wires", 0.0) + (t1 - t0)
@@ -415,26 +401,29 @@ class SimWorld:
         for _ in range(n):
             self.step()
 
-    def _step_wires_side_by_side(self, steps: list["_WireStep"], hanging: list[bool]) -> None:
-        """Run every wire's step (``steps``, one per wire, in order; ``hanging``: whose drone hangs on
-        it) on up to :attr:`SimWorldConfig.wire_threads` threads — this one and a pool's, each taking
-        the next step not yet taken — then let each hanging drone follow its wire's end.
+    def _step_wires_side_by_side(self, dt_s: float, paid_out_m: list[float], hanging: list[bool]) -> None:
+        """Step every wire by ``dt_s`` [s] to its winch's paid-out length ``paid_out_m`` [m] (one per
+        wire; ``hanging``: whose drone hangs on it) on up to :attr:`SimWorldConfig.wire_threads` threads
+        — this one and a pool's, each taking the next wire not yet taken — then let each hanging drone
+        follow its wire's end.
 
         The result is that of the wires stepped one after another: there, a hanging drone's follow
         redoes the kinematics (MuJoCo's positions of the state ``mj_step`` reached), and the wires after
         it read their exits and anchors from those. Here they read them from the same kinematics of
         the same state, done on a scratch MjData."""
-        first = next((i for i, hung in enumerate(hanging) if hung), None)
-        if first is not None and first + 1 < len(steps):
-            m, scratch = self.model, self._kinematics_scratch()
-            np.copyto(scratch.qpos, self.data.qpos)
-            np.copyto(scratch.mocap_pos, self.data.mocap_pos)
-            np.copyto(scratch.mocap_quat, self.data.mocap_quat)
-            mujoco.mj_kinematics(m, scratch)
-            for i in range(first + 1, len(steps)):
-                p_exit = scratch.site_xpos[self.index.winch_exit_site_ids[self.exit_names[i]]].copy()
-                p_anchor = None if hanging[i] else scratch.site_xpos[self.index.anchor_site_ids[i]].copy()
-                steps[i] = dataclasses.replace(steps[i], p_world_exit=p_exit, p_world_anchor=p_anchor)
+        first = next((i for i, hung in enumerate(hanging) if hung), len(hanging))
+        after = self.data
+        if first + 1 < len(hanging):
+            after = self._kinematics_scratch()
+            np.copyto(after.qpos, self.data.qpos)
+            np.copyto(after.mocap_pos, self.data.mocap_pos)
+            np.copyto(after.mocap_quat, self.data.mocap_quat)
+            mujoco.mj_kinematics(self.model, after)
+        steps = []
+        for i, (wire, L) in enumerate(zip(self.wires, paid_out_m)):
+            d = self.data if i <= first else after
+            p_exit = self._p_exit(i, d)
+            steps.append(functools.partial(wire.step, dt_s, p_exit, None if hanging[i] else self._p_anchor(i, d), paid_out_m=L))
         if self._wire_pool is None:
             self._wire_pool = ThreadPoolExecutor(self._wire_threads - 1, thread_name_prefix="flyanchor-wires")
         taken = itertools.count()  # next() is atomic under the GIL
