@@ -21,7 +21,8 @@ from typing import Any
 from rich.console import Console
 
 from flyanchor.mission.eval_cli import cmd_eval, register_eval
-from flyanchor.mission.simrun import SIM_LOOP_CHOICES, LinkNotAvailable, check_link, resolve_detector_spec, run_simulated_mission
+from flyanchor.mission.simrun import (SIM_LOOP_CHOICES, LinkNotAvailable, check_link, check_profile, resolve_detector_spec,
+                                     run_simulated_mission)
 
 __all__ = ["LinkNotAvailable", "cmd_eval", "cmd_run", "recording_config_from_args", "register", "run_simulated_mission"]
 
@@ -62,6 +63,7 @@ def _checked_options(args: argparse.Namespace, console: Console) -> Any:
         if out is not None and Path(out).exists() and not Path(out).is_dir():
             raise ValueError(f"--out {out}: exists and is not a folder")
         check_link(args.link)
+        check_profile(getattr(args, "profile", False), args.link, getattr(args, "sim_loop", "lockstep"))
         resolve_detector_spec(args.detector)
         if getattr(args, "config", None) is not None:  # validated before anything is shown or built
             from flyanchor.config import load_stack_config
@@ -132,10 +134,6 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out)
     record = _checked_options(args, console)
     if record is False:
-        return 2
-    if args.profile and (args.link != "sim" or args.sim_loop != "lockstep"):
-        console.print(f"[red]--profile: needs --link sim --sim-loop lockstep, got --link {args.link} --sim-loop "
-                      f"{args.sim_loop}[/red]", highlight=False, soft_wrap=True)
         return 2
     with MissionProgress(console, f"flyanchor run {args.scene} seed {args.seed} ({args.detector})") as display:
         report = run_simulated_mission(args.scene, args.seed, detector=args.detector, link=args.link,

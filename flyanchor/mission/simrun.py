@@ -25,7 +25,8 @@ from typing import Any, Callable, Union
 
 from flyanchor.mission.recorder import RecordingConfig
 
-__all__ = ["DETECTOR_CHOICES", "LINK_CHOICES", "LinkNotAvailable", "check_link", "resolve_detector_spec", "run_simulated_mission"]
+__all__ = ["DETECTOR_CHOICES", "LINK_CHOICES", "LinkNotAvailable", "check_link", "check_profile", "resolve_detector_spec",
+           "run_simulated_mission"]
 
 #: Named detectors; anything else is taken as a path to a YOLO ONNX model.
 DETECTOR_CHOICES: tuple[str, ...] = ("yolo", "oracle")
@@ -63,6 +64,13 @@ def check_sim_loop(sim_loop: str) -> str:
     if sim_loop in SIM_LOOP_CHOICES:
         return sim_loop
     raise ValueError(f"sim_loop must be one of {list(SIM_LOOP_CHOICES)}, got {sim_loop!r}")
+
+
+def check_profile(profile: bool, link: str, sim_loop: str) -> None:
+    """ValueError naming ``link`` and ``sim_loop`` when a profile (``--profile``) is asked for outside the
+    lock-step ``sim`` link, the only loop whose parts :class:`~flyanchor.mission.profiling.MissionProfiler` times."""
+    if profile and (link != "sim" or sim_loop != "lockstep"):
+        raise ValueError(f"--profile: needs --link sim --sim-loop lockstep, got --link {link} --sim-loop {sim_loop}")
 
 
 def _build_rig(world: Any, link: str, sim_loop: str, period_s: float) -> Any:
@@ -177,8 +185,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     if detector_threads is not None and (isinstance(detector_threads, bool) or not isinstance(detector_threads, int)
                                          or detector_threads < 1):
         raise ValueError(f"detector_threads must be None or an integer >= 1, got {detector_threads!r}")
-    if profile and (link != "sim" or sim_loop != "lockstep"):
-        raise ValueError(f"profile needs link 'sim' and sim_loop 'lockstep', got link {link!r}, sim_loop {sim_loop!r}")
+    check_profile(profile, link, sim_loop)
     if record is not None and out_dir is None:
         raise ValueError("record needs out_dir (where recording.mcap goes)")
     det_name, model_path = resolve_detector_spec(detector)
