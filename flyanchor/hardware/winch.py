@@ -26,8 +26,11 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from flyanchor import limits
 from flyanchor.hardware.protocols import WinchDrive
+# CubiX's winch limits (flyanchor.limits), exported here under this module's names
+from flyanchor.limits import CUBIX_MAX_TENSION_N
+from flyanchor.limits import CUBIX_MAX_WINCH_SPEED_MPS as CUBIX_MAX_SPEED_MPS
+from flyanchor.limits import CUBIX_MAX_WIRE_LENGTH_M as CUBIX_MAX_LENGTH_M
 from flyanchor.sensors import WinchState
 
 __all__ = [
@@ -44,10 +47,6 @@ __all__ = [
     "winch_backends",
 ]
 
-#: CubiX winch hardware limits: continuous tension [N], wire on the drum [m], speed [m/s].
-CUBIX_MAX_TENSION_N: float = limits.CUBIX_MAX_TENSION_N
-CUBIX_MAX_LENGTH_M: float = limits.CUBIX_MAX_WIRE_LENGTH_M
-CUBIX_MAX_SPEED_MPS: float = limits.CUBIX_MAX_WINCH_SPEED_MPS
 
 ENTRY_POINT_GROUP = "flyanchor.winch_backends"
 
