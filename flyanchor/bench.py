@@ -60,11 +60,12 @@ SIM_STEP_PHASES: tuple[str, ...] = STEP_TIMING_PARTS
 SIM_LOOPS: tuple[str, ...] = ("pipelined", "serial")
 
 
-def _flying_world(scenario: str, seed: int) -> Any:
-    """``scenario``'s world with every drone just taken off and every winch paying out to 3 m."""
-    from flyanchor.sim.world import SimWorld
+def _flying_world(scenario: str, seed: int, wire_threads: int | None = None) -> Any:
+    """``scenario``'s world with every drone just taken off and every winch paying out to 3 m
+    (``wire_threads``: :attr:`~flyanchor.sim.world.SimWorldConfig.wire_threads`, None = its default)."""
+    from flyanchor.sim.world import SimWorld, SimWorldConfig
 
-    world = SimWorld(scenario, seed)
+    world = SimWorld(scenario, seed, SimWorldConfig(wire_threads=wire_threads))
     world.set_helipads(True)
     for i in range(len(world.drones)):
         world.winch_command(i, 3.0)
@@ -83,7 +84,7 @@ def _timed_loop(scenario: str, seed: int, sim_s: float, detector: Any | None, pa
     of the reads (``render``) and of the detector (``detector``), and the number of frames."""
     from flyanchor.mission.pipelined_rig import PipelinedSimRig
 
-    world = _flying_world(scenario, seed)
+    world = _flying_world(scenario, seed, None if parallel else 1)  # serial: the wires on this thread too
     rig = PipelinedSimRig(world, period_s, parallel=parallel)
     try:
         first = None
