@@ -226,3 +226,17 @@ def test_compiled_substep_equals_the_phase_by_phase_substep(free: bool) -> None:
         np.testing.assert_allclose(wires[0].force_on_exit_world, wires[1].force_on_exit_world, rtol=1e-14, atol=1e-15)
         pinned += int(wires[0]._cmask.sum())
     assert pinned > 0  # the bar contacts were exercised
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 127, 128, 129, 255, 256, 300, 1000, 4099])
+def test_capstan_angle_sums_libm_acos_in_numpys_order(n: int) -> None:
+    """The capstan's wrap angle (no GIL, no numpy call) is the reference's: libm's ``acos`` of each
+    turn's cosine, summed as numpy sums an array; the plain sum equals ``np.sum`` bit for bit."""
+    from flyanchor.sim.wire_kernels import _pairwise_sum, _wrap_angle
+
+    rng = np.random.default_rng(n)
+    cosines = np.cos(rng.uniform(0.0, 0.5, n))
+    expected = float(np.fromiter(map(math.acos, cosines.tolist()), np.float64, n).sum())
+    assert _wrap_angle(cosines) == expected
+    a = rng.standard_normal(n) * 10.0 ** rng.integers(-6, 6, n)
+    assert _pairwise_sum(a) == float(a.sum())

@@ -17,7 +17,7 @@ and the substeps of a step up to the next node change are one call
 (:func:`~flyanchor.sim.wire_kernels.substeps`, no GIL held; :attr:`Wire.fused_substeps`). Every phase
 keeps its numpy ``_reference`` method and :meth:`Wire._substep_phases` runs them one by one. The
 kernels reproduce the numpy code bit for bit on x86-64 with AVX2 / AVX-512 (numpy's summation
-orders; the capstan angle through numpy's own ``arccos``), because a rope tied round a bar is
+orders; the capstan angle through libm's ``acos`` in numpy's summation order), because a rope tied round a bar is
 chaotic: a 1e-13 m change of the start moves the tie flight's end state by centimetres and flips
 whether the crossing forms. Why this design, and its speed: ``docs/simulator.md`` ("The wire's
 design and speed").
@@ -1336,7 +1336,9 @@ class Wire:
             seg = p[a : b + 2] - p[a - 1 : b + 1]  # segments a-1 .. b
             sl = np.sqrt(np.einsum("ij,ij->i", seg, seg))
             nn = seg / np.maximum(sl, 1e-12)[:, None]
-            theta = float(np.arccos(np.clip(np.einsum("ij,ij->i", nn[:-1], nn[1:]), -1.0, 1.0)).sum())
+            cosines = np.clip(np.einsum("ij,ij->i", nn[:-1], nn[1:]), -1.0, 1.0)
+            # libm's acos (numpy's arccos is a SIMD one on some CPUs), summed by numpy
+            theta = float(np.fromiter(map(math.acos, cosines.tolist()), np.float64, len(cosines)).sum())
             TA, TB = float(T[a - 1]), float(T[b])
             sliding = bool(self._sliding[a : b + 1].any() or self._slid[a : b + 1].any())
             bs = math.exp((P.friction_dynamic if sliding else P.friction_static) * theta)
