@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from flyanchor.config_loader import ConfigError
+from flyanchor.interrupts import Interrupted, raising_interrupts
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -42,6 +43,8 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     mission = DemoMission(stack, demo, args.seed, progress=lambda m: console.print(f"  [cyan]{mission.t:6.1f} s[/cyan] {m}"))
     report = mission.run()
     _write_json(out / "report.json", report)
+    if mission.interrupted is not None:
+        raise mission.interrupted
 
     tt = Table(title="targets (error against truth)")
     for col in ("id", "truth", "position_error_m", "axis_error_deg", "radius_error_m", "n_obs"):
@@ -203,13 +206,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     console = Console()
     try:
-        return int(args.func(args, console))
+        with raising_interrupts():  # SIGTERM stops a command as Ctrl-C does (flyanchor.interrupts)
+            return int(args.func(args, console))
     except ConfigError as exc:
         console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
         return 2
-    except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/yellow]")
-        return 130
+    except KeyboardInterrupt as exc:
+        console.print(f"[yellow]{exc if isinstance(exc, Interrupted) else 'interrupted'}[/yellow]")
+        return exc.exit_code if isinstance(exc, Interrupted) else 130
 
 
 if __name__ == "__main__":

@@ -116,6 +116,8 @@ class DemoMission:
         self.t = 0.0
         self.tick_count = 0
         self.frames_rendered = 0
+        #: what stopped :meth:`run` early (Ctrl-C or SIGTERM), re-raised by the caller after the report is written
+        self.interrupted: KeyboardInterrupt | None = None
         self.targets = TargetsManager(stack.targets)
         self.T_world_body = make_transform(np.eye(3), [0.0, 0.0, demo.world.robot_size_m / 2])
         exits_body = stack.wire_drive.exits_body
@@ -378,6 +380,9 @@ class DemoMission:
         except PhaseFailure as exc:
             failure = {"phase": exc.phase, "anchor": exc.anchor, "reason": exc.reason}
             self.progress(f"FAILED: {exc}")
+        except KeyboardInterrupt as exc:  # Ctrl-C / SIGTERM: the report is written, then the caller re-raises
+            self.interrupted = exc
+            failure = {"phase": "interrupted", "anchor": None, "reason": str(exc) or "interrupted (Ctrl-C)"}
         finally:
             self.land()
         wires = self._wire_report()
@@ -394,4 +399,6 @@ class DemoMission:
             "drive": drive,
             "failure": failure,
         }
+        if self.interrupted is not None:
+            report["interrupted"] = True
         return report

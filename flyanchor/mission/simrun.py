@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Union
 
+from flyanchor.interrupts import DeferredInterrupts, Interrupted
 from flyanchor.mission.recorder import RecordingConfig
 
 __all__ = ["DETECTOR_CHOICES", "LINK_CHOICES", "LinkNotAvailable", "check_link", "check_profile", "resolve_detector_spec",
@@ -209,9 +210,12 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
-    world = SimWorld(scene, seed, world_config, camera_rate_hz=camera_rate_hz)
     outputs: dict[str, Any] = {}
     with contextlib.ExitStack() as stack_cm:
+        # SIGINT / SIGTERM wait for the next control period (interrupts.check), so the partial report and the
+        # files are written; one arriving after the last period is raised when everything is closed
+        interrupts = stack_cm.enter_context(DeferredInterrupts())
+        world = SimWorld(scene, seed, world_config, camera_rate_hz=camera_rate_hz)
         stack_cm.callback(world.close)
         writer = None
         if record is not None:
@@ -222,6 +226,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         rig = _build_rig(world, link, sim_loop, 1.0 / mission_config.control_rate_hz)
         if hasattr(rig, "close"):
             stack_cm.callback(rig.close)  # before world.close: udp links land and release their sockets first
+        rig.on_wait.append(interrupts.check)  # first: an interrupt stops the mission before anything is recorded
         truth = TruthRecorder(world)
         rig.on_wait.append(truth)
         pacer = None
@@ -253,7 +258,12 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                    "phases": runner.phase_log}
         except BaseException as exc:  # Ctrl-C or a bug: the runner has already stopped safely (its finally)
             interrupted = exc
-            reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, Interrupted):
+                reason = str(exc)
+            elif isinstance(exc, KeyboardInterrupt):
+                reason = "interrupted (Ctrl-C)"
+            else:
+                reason = f"{type(exc).__name__}: {exc}"
             log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
         safe_state: dict[str, Any] = {}
         try:
