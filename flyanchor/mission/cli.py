@@ -73,6 +73,14 @@ def _checked_options(args: argparse.Namespace, console: Console) -> Any:
             from flyanchor.mission.runner import load_mission_config
 
             load_mission_config(args.mission)
+        if getattr(args, "faults", None) is not None:
+            from flyanchor.sim.faults import parse_faults
+            from flyanchor.sim.scenario import load_scenario
+
+            args.faults = parse_faults(args.faults)
+            scene = getattr(args, "scene", None)
+            if scene is not None:
+                args.faults.check_anchors(len(load_scenario(scene, args.seed).drones.pads))
         return recording_config_from_args(args)
     except (ValueError, FileNotFoundError) as exc:
         console.print(f"[red]{exc}[/red]", highlight=False, soft_wrap=True)
@@ -141,7 +149,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
                                        mission_config=args.mission, out_dir=out,
                                        record=record, figures=not args.no_figures, progress=display.message,
                                        display=display, realtime=args.realtime, sim_loop=args.sim_loop,
-                                       profile=args.profile)
+                                       profile=args.profile, faults=args.faults)
     _print_report(report, out, console)
     if report.get("profile"):
         _print_profile(report["profile"], console)
@@ -177,6 +185,10 @@ def _add_common(p: argparse.ArgumentParser, scenes: bool = False) -> None:
                    help="RGB / depth / detections / clusters rate in the MCAP recording [Hz]")
     p.add_argument("--record-state-hz", type=float, default=RecordingConfig().state_rate_hz,
                    help="transforms, estimates vs truth and trace rate [Hz]")
+    p.add_argument("--faults", default=None, metavar="SPEC",
+                   help="inject faults (simulated links): e.g. 'frame_drop=0.3,vo_freeze=0@40' or a YAML file with a "
+                        "'faults:' mapping; keys frame_drop, detector_miss, false_boxes, vo_freeze, vo_stop, drone_lost, "
+                        "autoland (ANCHOR@T), tension_noise_n, tension_dropout (see flyanchor.sim.faults)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001

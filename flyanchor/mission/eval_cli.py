@@ -95,11 +95,17 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
             from flyanchor.mission.runner import load_mission_config
 
             load_mission_config(args.mission)
+        fault_text = None
+        if args.faults is not None:
+            from flyanchor.sim.faults import parse_faults
+
+            fault_text = parse_faults(args.faults).text() or None
         runs_dir = Path(args.runs_dir) if args.runs_dir else None
         versions = collect_versions()
         template = RunSpec(scene="", scene_name="", seed=0, detector=args.detector, link=args.link,
                            sim_loop=args.sim_loop, camera_rate_hz=args.camera_rate_hz, stack_config=args.config,
-                           mission_config=args.mission, record=record, figures=True, threads=args.threads)
+                           mission_config=args.mission, record=record, figures=True, threads=args.threads,
+                           faults=fault_text)
         plan = plan_evaluation(scenes, args.seeds, args.seed_start, template, runs_dir, versions)
     except (ValueError, FileNotFoundError) as exc:
         return _refuse(console, str(exc))

@@ -69,7 +69,8 @@ class RunSpec:
     ``detector`` / ``link`` / ``sim_loop`` / ``camera_rate_hz`` [Hz] / ``stack_config`` /
     ``mission_config``: as :func:`~flyanchor.mission.simrun.run_simulated_mission`; ``out_dir``: the
     run's output folder (None: nothing written); ``record``: MCAP settings (None: none);
-    ``figures``: write the PNGs; ``threads``: the run's numba / BLAS / ONNX Runtime threads (≥ 1).
+    ``figures``: write the PNGs; ``threads``: the run's numba / BLAS / ONNX Runtime threads (≥ 1);
+    ``faults``: the fault spec's text (:mod:`flyanchor.sim.faults`; None: no faults).
     """
 
     scene: str
@@ -85,6 +86,7 @@ class RunSpec:
     record: RecordingConfig | None = None
     figures: bool = False
     threads: int = 1
+    faults: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -127,7 +129,7 @@ def run_mission_spec(spec: RunSpec) -> dict[str, Any]:
                                  camera_rate_hz=spec.camera_rate_hz, stack_config=spec.stack_config,
                                  mission_config=spec.mission_config, out_dir=spec.out_dir, record=spec.record,
                                  figures=spec.figures and spec.out_dir is not None, sim_loop=spec.sim_loop,
-                                 detector_threads=spec.threads)
+                                 detector_threads=spec.threads, faults=spec.faults or None)
 
 
 @dataclass
@@ -190,7 +192,7 @@ def plan_evaluation(scenes: Sequence[str], n_seeds: int, seed_start: int, templa
         check_layout(root)
     seeds = list(range(seed_start, seed_start + n_seeds))
     expected = {"detector": resolve_detector_spec(template.detector)[0], "link": template.link,
-                "sim_loop": template.sim_loop if template.link == "sim" else "lockstep"}
+                "sim_loop": template.sim_loop if template.link == "sim" else "lockstep", "fault_spec": template.faults or None}
     plan = EvalPlan(scenes=names, seeds=seeds, specs=[], runs_dir=root)
     for name in names:
         for seed in seeds:

@@ -9,7 +9,7 @@ Required (issue 5), all errors against the simulator's truth:
 * ``anchors`` [{``id``, ``position_rmse_m``, ``max_error_m``}] (RMSE / max while tying; null when the
   anchor never tied);
 * ``drive`` {``completed``, ``displacement_m``, ``max_tension_n``};
-* ``failure``: null or {``phase``, ``anchor``, ``reason``}.
+* ``failure``: null or {``phase``, ``anchor``, ``reason``} (a simulated run adds ``sim_time_s``: when it failed).
 
 Extra fields (``phases``, ``safe_state``, ``outputs``, ``versions`` — what the run ran with, see
 :mod:`flyanchor.mission.versions` — per-entry extras) are allowed. JSON is written

@@ -23,6 +23,7 @@ from scipy.optimize import linear_sum_assignment
 
 from flyanchor.anchor_control.ekf import AnchorEkf, assign_observations
 from flyanchor.anchor_control.pid import AnchorPid
+from flyanchor.anchor_control.watch import DroneWatch, DroneWatchConfig
 from flyanchor.config import StackConfig
 from flyanchor.config_loader import load_model
 from flyanchor.frames import invert_transform
@@ -85,6 +86,10 @@ class MissionConfig(BaseModel):
     tension_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
+    drone_watch: DroneWatchConfig = Field(default_factory=DroneWatchConfig,
+                                          description="when a flying drone counts as lost (its link says it no longer "
+                                                      "flies, its odometry froze or it falls): the mission then fails "
+                                                      "safe, naming it")
 
 
 MISSION_YAML_HEADER = """flyanchor mission configuration (defaults): timing and thresholds of the mission phases.
@@ -101,6 +106,10 @@ def default_scan_aims(n_drones: int) -> list[tuple[float, float, float]]:
 def load_mission_config(path: str | Path) -> MissionConfig:
     """Load and validate a mission config YAML (:class:`MissionConfig`); errors name the file, field and value."""
     return load_model(path, MissionConfig)
+
+
+#: anchor states in which its drone flies with its motors on (watched by :class:`DroneWatch`)
+AIRBORNE_STATES = ("takeoff", "hold", "tying", "flown", "tension", "winding", "seating")
 
 
 @dataclass
@@ -125,6 +134,7 @@ class Anchor:
     paid_out_at_hang_m: float = 0.0  # its winch's paid-out length then [m]
     rewinding: bool = False  # locked, and being wound in again because its tension fell below the lock tension
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
+    watch: DroneWatch = field(default_factory=DroneWatch)  # whether it is still a live, airborne drone
 
 
 class MissionRunner:
@@ -140,8 +150,8 @@ class MissionRunner:
         #: every surface the scan's depth frames saw [m; world]: obstacles the detector may have missed
         self.obstacles = ObstacleMap(stack.obstacles)
         T_wc = rig.T_world_cubix()
-        self.anchors = [Anchor(i, AnchorEkf(T_wc @ rig.T_cubix_init(i), stack.anchor_ekf), AnchorPid(stack.pid))
-                        for i in range(len(rig.drones))]
+        self.anchors = [Anchor(i, AnchorEkf(T_wc @ rig.T_cubix_init(i), stack.anchor_ekf), AnchorPid(stack.pid),
+                               watch=DroneWatch(self.config.drone_watch)) for i in range(len(rig.drones))]
         self.phase = "init"
         self.phase_log: list[tuple[str, float]] = []
         self.drive_log: list[dict[str, Any]] = []  # one entry per drive move (stack side: commanded, measured)
@@ -202,8 +212,21 @@ class MissionRunner:
             a.ekf.update(None if j is None else cands[j], self.rig.drones[a.index].odometry())
             if a.ekf.initialized:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
+        self._watch_drones()
         for a in flying:
             self._control(a, a in active)
+
+    def _watch_drones(self) -> None:
+        """Every drone that should be in the air with its motors on is checked (:class:`DroneWatch`); a
+        lost one fails the phase, naming it (the mission then lands the others and holds the winches)."""
+        for a in self.anchors:
+            if a.state not in AIRBORNE_STATES:
+                a.watch.reset()
+                continue
+            link = self.rig.drones[a.index]
+            fault = a.watch.update(self.rig.time_s, link.odometry(), link.is_flying)
+            if fault is not None:
+                raise PhaseFailure(self.phase, a.index, f"drone {a.index} lost ({fault.kind.value}): {fault.reason}")
 
     def _relocalise(self, frame: Any, dets: list) -> None:
         """Targets and poles seen again in ``frame`` (its detections ``dets``) update the V-SLAM drift estimate."""
@@ -622,7 +645,9 @@ class MissionRunner:
                 w.hold()
 
     def run(self) -> dict[str, Any]:
-        """Run all phases; always leaves the robot safe. Returns the stack-side log (no truth)."""
+        """Run all phases; always leaves the robot safe. Returns the stack-side log (no truth): ``failure``
+        (None, or the failed ``phase``, ``anchor`` (or None), ``reason`` and ``time_s`` [s; rig clock]),
+        ``phases`` and ``drive``."""
         failure = None
         try:
             self.scan()
@@ -639,7 +664,7 @@ class MissionRunner:
             self.drive()
             self._enter("done")
         except PhaseFailure as exc:
-            failure = {"phase": exc.phase, "anchor": exc.anchor, "reason": exc.reason}
+            failure = {"phase": exc.phase, "anchor": exc.anchor, "reason": exc.reason, "time_s": self.rig.time_s}
             self.progress(f"FAILED {exc}")
         finally:
             self.rig.safe_stop()

@@ -155,7 +155,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           progress: Callable[[str], None] | None = None,
                           display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
                           sim_loop: str = "lockstep", detector_threads: int | None = None,
-                          profile: bool = False) -> dict[str, Any]:
+                          profile: bool = False, faults: Any = None) -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
     ``detector``: ``"yolo"`` (shipped model), ``"oracle"``, a model path or a factory ``world → Detector``.
@@ -178,6 +178,9 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     The report's ``versions`` (:func:`~flyanchor.mission.versions.collect_versions`) says what it ran with.
     ``profile``: the report's ``profile`` says where the wall time went, phase by phase
     (:class:`~flyanchor.mission.profiling.MissionProfiler`; lock-step ``sim`` link only).
+    ``faults``: a :class:`~flyanchor.sim.faults.FaultSpec`, its command-line text or None (none): faults
+    the simulator and the rig's devices inject (:mod:`flyanchor.sim.faults`); the report's ``fault_spec``
+    is its text and ``faults`` says what was injected when (both None without faults).
     """
     check_link(link)
     check_sim_loop(sim_loop)
@@ -190,6 +193,11 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     if record is not None and out_dir is None:
         raise ValueError("record needs out_dir (where recording.mcap goes)")
     det_name, model_path = resolve_detector_spec(detector)
+    from flyanchor.sim.faults import FaultInjector, FaultSpec, parse_faults
+
+    fault_spec = parse_faults(faults) if isinstance(faults, str) else faults
+    if fault_spec is not None and not isinstance(fault_spec, FaultSpec):
+        raise ValueError(f"faults must be a FaultSpec, its text or None, got {faults!r}")
 
     from flyanchor.config import load_stack_config
     from flyanchor.mission.figures import write_figures
@@ -235,7 +243,13 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
 
             pacer = RealTimePacer(lambda: world.t)
             rig.on_wait.append(pacer)
+        injector = None
+        if fault_spec is not None and fault_spec.any:
+            injector = FaultInjector(fault_spec, seed)
+            injector.install(rig, world)
         det = _build_detector(detector, model_path, world, rig, sim_loop if link == "sim" else "lockstep", detector_threads)
+        if injector is not None:
+            det = injector.wrap_detector(det, (world.camera.intrinsics.width, world.camera.intrinsics.height))
         runner = MissionRunner(rig, det, stack, mission_config, progress=progress)
         truth.runner = runner
         recorder = MissionRecorder(world, record, writer)
@@ -254,7 +268,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
             log = runner.run()
         except SimulationDiverged as exc:  # the simulator, not the stack, failed: a reported failure, no crash
             diverged = True
-            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": f"simulator: {exc}"},
+            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": f"simulator: {exc}", "time_s": world.t},
                    "phases": runner.phase_log}
         except BaseException as exc:  # Ctrl-C or a bug: the runner has already stopped safely (its finally)
             interrupted = exc
@@ -264,7 +278,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                 reason = "interrupted (Ctrl-C)"
             else:
                 reason = f"{type(exc).__name__}: {exc}"
-            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason}, "phases": runner.phase_log}
+            log = {"failure": {"phase": runner.phase, "anchor": None, "reason": reason, "time_s": world.t},
+                   "phases": runner.phase_log}
         safe_state: dict[str, Any] = {}
         try:
             _sync(rig)
@@ -273,9 +288,12 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         if interrupted is None and not diverged:
             safe_state = _settle(rig, world, settle_timeout_s)
         trace = recorder.finish()
+        failure = log["failure"]
+        if failure is not None:  # the rig's clock is the simulated one
+            failure = {**{k: v for k, v in failure.items() if k != "time_s"}, "sim_time_s": failure.get("time_s")}
         report: dict[str, Any] = {"scenario": world.scenario.name, "seed": seed, "link": link,
                                   "sim_loop": sim_loop if link == "sim" else "lockstep", "detector": det_name,
-                                  "sim_time_s": world.t, "wall_time_s": 0.0, "failure": log["failure"],
+                                  "sim_time_s": world.t, "wall_time_s": 0.0, "failure": failure,
                                   "phases": log["phases"], "versions": collect_versions()}
         if model_path is not None:
             report["detector_model"] = str(model_path)
@@ -292,6 +310,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
             report["drive"]["completed"] = False
             report["interrupted"] = True
         report["safe_state"] = safe_state
+        report["fault_spec"] = fault_spec.text() if injector is not None else None
+        report["faults"] = injector.summary() if injector is not None else None
         report["realtime"] = pacer.summary() if pacer is not None else None
         if profiler is not None:
             report["profile"] = profiler.summary()
