@@ -87,6 +87,7 @@ limits:
 network:
   state_port: 8890           # the drones send their state here (SDK default)
   rc_rate_hz: 20             # rc stream while flying [Hz], >= 10
+  deadman_s: 1.0             # no command from the controller this long: the link lands the drone [s]
   command_timeout_s: 3.0
   retries: 2
   connect_timeout_s: 3.0

@@ -147,7 +147,8 @@ def test_fly_rc_stream_odometry_and_land() -> None:
                 time.sleep(0.1)
             assert world.drone.rc_setpoint == (0, 40, 0, 0)
             link.send_rc(0, 0, 0, 0)
-            assert wait_until(lambda: np.linalg.norm(link.odometry().v_odom) < 0.15, 3.0)
+            # the controller keeps commanding hover (a second of silence is the deadman's)
+            assert wait_until(lambda: (link.send_rc(0, 0, 0, 0), np.linalg.norm(link.odometry().v_odom) < 0.15)[1], 3.0)
             truth = odom_truth(world.drone)
             odo = link.odometry()
             moved = truth - p_start
@@ -205,10 +206,10 @@ def test_low_battery_refuses_takeoff_without_sending_it() -> None:
 def test_command_silence_auto_lands_the_emulated_drone() -> None:
     host, port = "127.0.0.26", 28926
     with PhysicsThread(rtf=12.0, max_wall_s=30.0) as world, TelloSdkServer(world.drone, host, state_port=port):
-        with make_link(host, port, world, rc_rate_hz=10, takeoff_timeout_s=10.0) as link:
+        with make_link(host, port, world, rc_rate_hz=10, takeoff_timeout_s=10.0, deadman_s=None) as link:
             link.takeoff()
             t_up = world.drone.sim_time_s
-            # with the rc stream running the drone stays up past its 15-s watchdog
+            # with the rc stream running (deadman off) the drone stays up past its 15-s watchdog
             assert wait_until(lambda: world.drone.sim_time_s > t_up + 18.0, 5.0)
             assert world.drone.mode == "flying"
             link.suspend_rc_stream()
@@ -254,3 +255,37 @@ def test_malformed_and_foreign_state_packets_are_dropped() -> None:
             assert st.battery_pct > 90 and st.height_m < 0.2 and abs(st.yaw_odom) < 0.1
             assert np.linalg.norm(link.odometry().p_odom) < 0.1
             assert link.battery_pct() > 90
+
+
+def test_deadman_lands_a_drone_whose_controller_fell_silent() -> None:
+    """No command for ``deadman_s``: the link stops streaming hover and lands the drone. A blocking
+    manoeuvre of a link sharing its gate (another drone's take-off) does not count as silence."""
+    from flyanchor.hardware.tello import ManoeuvreGate
+
+    host, port = "127.0.0.27", 28927
+    with PhysicsThread(rtf=4.0) as world, TelloSdkServer(world.drone, host, state_port=port) as server:
+        gate = ManoeuvreGate()
+        link = make_link(host, port, world, rc_rate_hz=20, deadman_s=1.0, gate=gate)
+        try:
+            link.connect()
+            link.takeoff()
+            assert link.is_flying and world.drone.mode == "flying"
+            clock = world.sim_clock  # the link's (4 × the wall clock)
+            with gate.during():  # another drone's take-off: 3 s without a command, still hovering
+                t0 = clock()
+                assert wait_until(lambda: clock() > t0 + 3.0, 5.0)
+                assert link.is_flying and not link.deadman_landed
+            t0 = clock()
+            while clock() < t0 + 2.0:  # the controller commands again
+                link.send_rc(0, 0, 0, 0)
+                time.sleep(0.02)
+            assert link.is_flying
+            t_silent = clock()  # ... then falls silent
+            assert wait_until(lambda: link.deadman_landed, 3.0)
+            # 1 s after the last command (the rc thread looks every 50 ms of wall time: 0.2 s here)
+            assert 0.9 <= clock() - t_silent <= 1.5
+            assert wait_until(lambda: world.drone.mode == "landed", 10.0)
+            assert not link.is_flying
+            assert any(c == "land" for c, _ in server.log), [e for e in server.log if not e[0].startswith("rc")]
+        finally:
+            link.close()

@@ -272,6 +272,7 @@ class NetworkSettings(BaseModel):
 
     state_port: int = Field(8890, ge=1, le=65535, description="UDP port the drones send state to")
     rc_rate_hz: float = Field(20.0, ge=10.0, le=100.0, description="rc stream rate while flying [Hz] (≥ 10)")
+    deadman_s: float = Field(1.0, gt=0.5, le=15.0, description="a drone whose controller gave no command this long is landed by its link [s] (above the link's 0.5-s hover hold, below the drone's own 15-s watchdog)")
     command_timeout_s: float = Field(3.0, gt=0.0, le=30.0, description="reply time-out of a command [s]")
     retries: int = Field(2, ge=0, le=10, description="extra attempts after a time-out")
     connect_timeout_s: float = Field(3.0, gt=0.0, le=30.0, description="wait for the first state packet [s]")

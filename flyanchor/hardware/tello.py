@@ -41,12 +41,18 @@ Safety
   latest :meth:`TelloLink.send_rc` command — the drone lands itself after 15 s without a command. A
   command older than ``rc_hold_s`` is replaced by ``rc 0 0 0 0`` (hover): a stalled controller never
   leaves a drone flying at its last velocity.
+* Deadman: when the controller has not given a command for ``deadman_s`` (on the link's ``clock``:
+  the wall clock on hardware, the simulated one over the emulator), the link stops streaming and
+  lands the drone (:attr:`TelloLink.deadman_landed`; ``is_flying`` turns False). Time spent in a
+  blocking take-off or landing of any link sharing its :class:`ManoeuvreGate` (one per rig) does not
+  count: the controller cannot command meanwhile, and the other drones hover.
 * take-off is refused (:class:`TakeoffRefused`, ``takeoff`` never sent) below ``min_battery_pct``.
 * :meth:`TelloLink.close` lands first if flying. :meth:`TelloLink.emergency` cuts the motors.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import ipaddress
 import logging
@@ -56,7 +62,7 @@ import select
 import socket
 import threading
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -311,6 +317,31 @@ _QuietTello: type | None = None
 
 
 # ---------------------------------------------------------------------------------- the link
+class ManoeuvreGate:
+    """Shared by the links of one rig: whether one of them is inside a blocking take-off or landing
+    (the deadman does not count that time: the controller cannot command meanwhile)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._active = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether a manoeuvre is in progress."""
+        return self._active > 0
+
+    @contextlib.contextmanager
+    def during(self) -> Iterator[None]:
+        """The block is a blocking manoeuvre."""
+        with self._lock:
+            self._active += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._active -= 1
+
+
 @dataclass
 class _RcCommand:
     values: tuple[int, int, int, int] = (0, 0, 0, 0)
@@ -327,16 +358,20 @@ class TelloLink:
     * ``state_port`` — UDP port the drone sends its state to (SDK: 8890); ``bind_host`` — local
       address the state socket binds ("" = all).
     * ``rc_rate_hz`` ≥ 10 — rc stream rate while flying; ``rc_hold_s`` — an rc command older than this
-      is replaced by hover.
+      is replaced by hover; ``deadman_s`` (> ``rc_hold_s``, or None: off) — no command for this long
+      lands the drone; ``gate`` — the :class:`ManoeuvreGate` shared with the rig's other links (None:
+      its own).
     * ``min_battery_pct`` [%] — take-off refused below it.
     * ``command_timeout_s`` / ``takeoff_timeout_s`` / ``land_timeout_s`` [s] — reply time-outs;
       ``retries`` — extra attempts after a time-out (or an ``error`` reply, except for take-off).
     * ``connect_timeout_s`` [s] — wait for the first valid state packet in :meth:`connect`.
-    * ``clock`` — time base [s] of the odometry integration (tests pass the simulator's clock).
+    * ``clock`` — time base [s] of the odometry integration and the deadman (tests and the emulated
+      rig pass the simulator's clock).
     """
 
     def __init__(self, address: str, *, name: str | None = None, state_port: int = 8890, bind_host: str = "",
-                 allowed_addresses: Collection[str] | None = None, rc_rate_hz: float = 20.0, rc_hold_s: float = 1.0,
+                 allowed_addresses: Collection[str] | None = None, rc_rate_hz: float = 20.0, rc_hold_s: float = 0.5,
+                 deadman_s: float | None = 1.0, gate: ManoeuvreGate | None = None,
                  min_battery_pct: float = 20.0, command_timeout_s: float = 3.0, takeoff_timeout_s: float = 20.0,
                  land_timeout_s: float = 20.0, retries: int = 2, connect_timeout_s: float = 3.0,
                  max_integration_gap_s: float = 0.5, clock: Callable[[], float] = time.monotonic) -> None:
@@ -357,6 +392,15 @@ class TelloLink:
         self.bind_host = bind_host
         self.rc_rate_hz = float(rc_rate_hz)
         self.rc_hold_s = check_positive("rc_hold_s", rc_hold_s)
+        if deadman_s is not None and not (isinstance(deadman_s, (int, float)) and math.isfinite(deadman_s)
+                                          and self.rc_hold_s < deadman_s <= 15.0):
+            raise ValueError(f"deadman_s must be None or lie in (rc_hold_s, 15] s (the drone's own watchdog), got {deadman_s!r}")
+        self.deadman_s = None if deadman_s is None else float(deadman_s)
+        self.gate = gate if gate is not None else ManoeuvreGate()
+        #: True once the deadman landed the drone (until the next take-off)
+        self.deadman_landed = False
+        self._deadman_cmd: _RcCommand | None = None
+        self._quiet_since_s = 0.0  # [s; clock] since when the controller gave no command
         self.min_battery_pct = check_in_range("min_battery_pct", min_battery_pct, 0.0, 100.0)
         self.command_timeout_s = check_positive("command_timeout_s", command_timeout_s)
         self.takeoff_timeout_s = check_positive("takeoff_timeout_s", takeoff_timeout_s)
@@ -612,29 +656,41 @@ class TelloLink:
         with self._lock:
             self._rc = _RcCommand((0, 0, 0, 0), time.monotonic())
         last: str | None = None
-        for _ in range(1 + self.retries):
-            last = self._request("takeoff", self.takeoff_timeout_s)
-            if last is not None and last.lower() == "ok":
-                self._flying = True
-                return
-            if last is not None:
-                raise TakeoffRefused(f"{self.name}: the drone answered {last!r} to takeoff")
-            st = self.state()
-            if st is not None and st.height_m > 0.1:  # it is up, the reply was lost
-                self._flying = True
-                return
+        self.deadman_landed = False
+        with self.gate.during():
+            for _ in range(1 + self.retries):
+                last = self._request("takeoff", self.takeoff_timeout_s)
+                if last is not None and last.lower() == "ok":
+                    self._start_flying()
+                    return
+                if last is not None:
+                    raise TakeoffRefused(f"{self.name}: the drone answered {last!r} to takeoff")
+                st = self.state()
+                if st is not None and st.height_m > 0.1:  # it is up, the reply was lost
+                    self._start_flying()
+                    return
         raise DroneLinkError(f"{self.name}: takeoff not acknowledged within {self.takeoff_timeout_s:g} s "
                              f"({1 + self.retries} attempt(s))")
+
+    def _start_flying(self) -> None:
+        with self._lock:  # the controller's commands count from now (the take-off blocked it)
+            self._rc = _RcCommand((0, 0, 0, 0), time.monotonic())
+        self._flying = True
 
     def land(self) -> None:
         """Land and return once the drone reports it down. The rc stream stops meanwhile and resumes
         if landing fails (:class:`DroneLinkError`)."""
+        self._land_blocking()
+
+    def _land_blocking(self) -> None:
+        """:meth:`land` on this thread (what the deadman calls from the rc thread)."""
         if not self._connected:
             raise DroneLinkError(f"{self.name}: not connected")
         was_flying = self._flying
         self._flying = False
         try:
-            self._control("land", self.land_timeout_s)
+            with self.gate.during():
+                self._control("land", self.land_timeout_s)
         except DroneLinkError:
             st = self.state()
             if st is not None and st.height_m <= 0.05 and abs(st.v_odom[2]) < 0.1:
@@ -668,6 +724,16 @@ class TelloLink:
         """True between an acknowledged take-off and a landing / emergency."""
         return self._flying
 
+    def _deadman_land(self, silent_s: float) -> None:
+        """The controller fell silent: stop streaming and land (from the rc thread)."""
+        LOG.error("%s: no command for %.1f s (deadman %.1f s): landing", self.name, silent_s, self.deadman_s)
+        self.deadman_landed = True
+        try:
+            self._land_blocking()
+        except DroneLinkError as exc:
+            LOG.error("%s: deadman landing failed: %s", self.name, exc)
+            self._flying = False  # stop streaming: the drone's own 15-s watchdog lands it
+
     def _rc_loop(self) -> None:
         period = 1.0 / self.rc_rate_hz
         next_t = time.monotonic()
@@ -683,6 +749,13 @@ class TelloLink:
                 continue
             with self._lock:
                 cmd = self._rc
+            if self.deadman_s is not None:
+                t = float(self.clock())
+                if cmd is not self._deadman_cmd or self.gate.active:  # a new command, or a manoeuvre
+                    self._deadman_cmd, self._quiet_since_s = cmd, t
+                elif t - self._quiet_since_s > self.deadman_s:
+                    self._deadman_land(t - self._quiet_since_s)
+                    continue
             values = cmd.values if now - cmd.t_s <= self.rc_hold_s else (0, 0, 0, 0)
             try:
                 self._tello.send_command_without_return("rc {} {} {} {}".format(*values))

@@ -356,12 +356,13 @@ class HardwareRig:
                 raise ValueError(f"links: one DroneLink per drones entry ({len(config.drones)}), got {len(links)}")
             inner = list(links)
         else:
-            from flyanchor.hardware.tello import TelloLink
+            from flyanchor.hardware.tello import ManoeuvreGate, TelloLink
 
             net = config.network
-            opts = dict(link_options or {})
+            opts = {"gate": ManoeuvreGate(), **(link_options or {})}  # one gate: a take-off pauses every deadman
             inner = [TelloLink(d.address, name=d.name, state_port=net.state_port, allowed_addresses=config.addresses(),
-                               rc_rate_hz=net.rc_rate_hz, min_battery_pct=config.limits.battery_min_pct,
+                               rc_rate_hz=net.rc_rate_hz, deadman_s=net.deadman_s,
+                               min_battery_pct=config.limits.battery_min_pct,
                                command_timeout_s=net.command_timeout_s, retries=net.retries,
                                connect_timeout_s=net.connect_timeout_s, **opts) for d in config.drones]
         self.drones: list[GuardedDroneLink] = [

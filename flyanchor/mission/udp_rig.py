@@ -53,7 +53,7 @@ from collections.abc import Callable
 from typing import Any
 
 from flyanchor.hardware.protocols import check_rc
-from flyanchor.hardware.tello import TelloLink, ensure_djitellopy_client
+from flyanchor.hardware.tello import ManoeuvreGate, TelloLink, ensure_djitellopy_client
 from flyanchor.mission.sim_rig import SimRig
 from flyanchor.sim.tello_sdk import TelloSdkServer
 from flyanchor.sim.world import SimWorld
@@ -209,7 +209,8 @@ class UdpSimRig(SimRig):
                 self.servers.append(server)
                 world.servers.append(server)  # world.close() closes them too
             hosts = [s.host for s in self.servers]
-            opts: dict[str, Any] = {"rc_rate_hz": 100.0, "bind_host": "127.0.0.1", "clock": clock, **(link_options or {})}
+            opts: dict[str, Any] = {"rc_rate_hz": 100.0, "bind_host": "127.0.0.1", "clock": clock,
+                                    "gate": ManoeuvreGate(), **(link_options or {})}
             for i, host in enumerate(hosts):
                 link = EmulatedTelloLink(host, self, name=f"udp{i}", state_port=state_port, allowed_addresses=hosts, **opts)
                 self.drones.append(link)
