@@ -20,7 +20,7 @@ from flyanchor.config_loader import ConfigError
 from flyanchor.hardware.cli import cmd_check_hardware
 from flyanchor.hardware.config import Geofence, GeofenceViolation, HardwareConfig, load_hardware_config
 from flyanchor.hardware.safety import SafetyGuard, SafetyStop, check_geofence
-from flyanchor.hardware.tello import TelloLink
+from flyanchor.hardware.tello import ManoeuvreGate, TelloLink
 from flyanchor.sim.emulation import EmulatedTellos
 from flyanchor.sim.tello import TelloParams
 from flyanchor.sim.tello_sdk import prepare_djitellopy_loopback
@@ -134,8 +134,9 @@ def test_safety_guard_lands_emulated_drones(how: str) -> None:
              "sigterm": ["127.0.0.45", "127.0.0.46"]}[how]
     port = 28940 + int(hosts[0].rsplit(".", 1)[1])
     with EmulatedTellos(hosts, port, rtf=4.0) as emu:
+        gate = ManoeuvreGate()  # as a rig's links: one drone's take-off pauses the other's deadman
         links = [TelloLink(h, name=f"a{i}", state_port=port, bind_host="127.0.0.1", clock=emu.sim_clock,
-                           command_timeout_s=1.0, connect_timeout_s=2.0) for i, h in enumerate(hosts)]
+                           command_timeout_s=1.0, connect_timeout_s=2.0, gate=gate) for i, h in enumerate(hosts)]
         expected = {"exception": RuntimeError, "keyboard": KeyboardInterrupt, "sigterm": SafetyStop}[how]
         try:
             with pytest.raises(expected):
