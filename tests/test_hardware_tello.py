@@ -289,3 +289,35 @@ def test_deadman_lands_a_drone_whose_controller_fell_silent() -> None:
             assert any(c == "land" for c, _ in server.log), [e for e in server.log if not e[0].startswith("rc")]
         finally:
             link.close()
+
+
+def test_a_stray_ok_does_not_confirm_a_landing_the_state_does_not_show() -> None:
+    """The SDK's replies carry no sequence number: an "ok" that the drone did not send for ``land`` (a
+    late reply) must not make the link report the drone down while its state shows it flying."""
+    import djitellopy.tello as dt
+
+    host, port = "127.0.0.28", 28928
+    with PhysicsThread(rtf=4.0) as world, TelloSdkServer(world.drone, host, state_port=port) as server:
+        link = make_link(host, port, world, rc_rate_hz=20, deadman_s=None, retries=0)
+        try:
+            link.connect()
+            link.takeoff()
+            assert link.is_flying and world.drone.mode == "flying"
+            real_send = link._tello.send_command_without_return  # noqa: SLF001 - the DJITelloPy client
+
+            def stray_ok(cmd: str) -> None:
+                if cmd == "land":  # the drone never gets it; a stray "ok" arrives instead
+                    dt.drones[host]["responses"].append(b"ok")
+                    return
+                real_send(cmd)
+
+            link._tello.send_command_without_return = stray_ok  # noqa: SLF001
+            with pytest.raises(DroneLinkError, match="land acknowledged, but the state shows it above"):
+                link.land()
+            assert link.is_flying and world.drone.mode == "flying"  # still flying, and the link knows it
+            link._tello.send_command_without_return = real_send  # noqa: SLF001
+            link.land()
+            assert not link.is_flying and world.drone.mode == "landed"
+            assert ("land", "ok") in server.log
+        finally:
+            link.close()

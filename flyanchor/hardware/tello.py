@@ -48,6 +48,10 @@ Safety
   count: the controller cannot command meanwhile, and the other drones hover.
 * take-off is refused (:class:`TakeoffRefused`, ``takeoff`` never sent) below ``min_battery_pct``.
 * :meth:`TelloLink.close` lands first if flying. :meth:`TelloLink.emergency` cuts the motors.
+* Take-off and landing are confirmed by the state stream (the height ``h`` above
+  ``TAKEN_OFF_HEIGHT_M`` / at most ``LANDED_HEIGHT_M`` within ``command_timeout_s`` of the ``ok``), not by
+  the ``ok`` alone: the SDK's replies carry no sequence number, and a late reply to an earlier command
+  would otherwise acknowledge the next one.
 """
 
 from __future__ import annotations
@@ -317,6 +321,12 @@ _QuietTello: type | None = None
 
 
 # ---------------------------------------------------------------------------------- the link
+#: a take-off is confirmed when the state shows the drone above this height [m] over its take-off point
+TAKEN_OFF_HEIGHT_M = 0.2
+#: a landing is confirmed when the state shows it at most this high [m] over its take-off point
+LANDED_HEIGHT_M = 0.1
+
+
 class ManoeuvreGate:
     """Shared by the links of one rig: whether one of them is inside a blocking take-off or landing
     (the deadman does not count that time: the controller cannot command meanwhile)."""
@@ -661,7 +671,12 @@ class TelloLink:
             for _ in range(1 + self.retries):
                 last = self._request("takeoff", self.takeoff_timeout_s)
                 if last is not None and last.lower() == "ok":
-                    self._start_flying()
+                    # an "ok" may be a late reply to an earlier command: the state must show the drone up
+                    self._start_flying()  # until shown otherwise it may fly: hover, deadman and close() apply
+                    if not self._wait_state(lambda st: st.height_m > TAKEN_OFF_HEIGHT_M, self.command_timeout_s):
+                        raise DroneLinkError(f"{self.name}: takeoff acknowledged, but the state shows no height above "
+                                             f"{TAKEN_OFF_HEIGHT_M:g} m within {self.command_timeout_s:g} s "
+                                             f"(h = {self._height_text()})")
                     return
                 if last is not None:
                     raise TakeoffRefused(f"{self.name}: the drone answered {last!r} to takeoff")
@@ -671,6 +686,22 @@ class TelloLink:
                     return
         raise DroneLinkError(f"{self.name}: takeoff not acknowledged within {self.takeoff_timeout_s:g} s "
                              f"({1 + self.retries} attempt(s))")
+
+    def _wait_state(self, ok: Callable[[TelloState], bool], timeout_s: float) -> bool:
+        """Whether a state packet received within ``timeout_s`` [s, wall] of now satisfies ``ok``."""
+        end = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                st, t_wall = self._state, self._state_wall_s
+            if st is not None and ok(st) and time.monotonic() - t_wall <= max(timeout_s, 1.0):
+                return True
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.01)
+
+    def _height_text(self) -> str:
+        st = self.state()
+        return "no state" if st is None else f"{st.height_m:.2f} m"
 
     def _start_flying(self) -> None:
         with self._lock:  # the controller's commands count from now (the take-off blocked it)
@@ -691,6 +722,11 @@ class TelloLink:
         try:
             with self.gate.during():
                 self._control("land", self.land_timeout_s)
+                # an "ok" may be a late reply to an earlier command: the state must show the drone down
+                if not self._wait_state(lambda st: st.height_m <= LANDED_HEIGHT_M, self.command_timeout_s):
+                    raise DroneLinkError(f"{self.name}: land acknowledged, but the state shows it above "
+                                         f"{LANDED_HEIGHT_M:g} m after {self.command_timeout_s:g} s "
+                                         f"(h = {self._height_text()})")
         except DroneLinkError:
             st = self.state()
             if st is not None and st.height_m <= 0.05 and abs(st.v_odom[2]) < 0.1:
