@@ -43,6 +43,10 @@ def test_summary_counts_successes_failures_and_errors_against_the_goals() -> Non
     s = summarise_runs(runs)
     assert s["n_runs"] == 4 and s["successes"] == 1 and s["success_rate"] == 0.25 and s["seeds"] == [0, 1, 2, 3]
     assert s["wires_tied"] == 2 and s["wires_total"] == 5
+    assert s["wires_on_non_targets"] == 0  # reports without target_real count as real
+    runs[0]["wires"][1]["target_real"] = False  # flown to a target that is none of the scene's
+    assert summarise_runs(runs)["wires_on_non_targets"] == 1
+    runs[0]["wires"][1]["target_real"] = True
     assert s["target_position_error_m"]["median"] == pytest.approx(0.008) and s["target_position_error_m"]["max"] == 0.03
     assert s["target_position_error_m"]["n"] == 5
     rm = s["anchor_position_rmse_m"]

@@ -77,6 +77,8 @@ def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "wires_tied": int(sum(bool(w["tied"]) for w in wires)),
         "wires_total": len(wires),
         "wire_tie_rate": (sum(bool(w["tied"]) for w in wires) / len(wires)) if wires else None,
+        # wires flown to a target that is none of the scene's (reports without the field count as real)
+        "wires_on_non_targets": int(sum(w.get("target_real") is False for w in wires)),
         "drive_completed": int(sum(bool(r["drive"].get("completed")) for r in runs)),
         "target_position_error_m": stats(t.get("position_error_m") for r in runs for t in r["targets"]),
         "target_axis_error_deg": stats(t.get("axis_error_deg") for r in runs for t in r["targets"]),

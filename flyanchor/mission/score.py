@@ -65,6 +65,12 @@ def _neighbour_gap_m(truth_p: NDArray[np.float64], times: NDArray[np.float64], a
                             [g.radius_m for g in others], samples_per_segment=1)
 
 
+#: a recognised target within this of a true target's axis [m] ...
+REAL_TARGET_MAX_ERROR_M = 0.10
+#: ... and this of its direction [deg] is that target; any other is none of the scene's
+REAL_TARGET_MAX_AXIS_DEG = 20.0
+
+
 def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: TruthRecorder) -> dict[str, Any]:
     """Report fields against truth: targets, wires (tie judge on the simulated wire), anchors, drive."""
     truths = [t for t in world.index.targets]
@@ -75,12 +81,16 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                    + float(np.linalg.norm(t.p_world - 0.5 * (g.p0_world + g.p1_world))))
         match[t.id] = best
         axis = (best.p1_world - best.p0_world) / np.linalg.norm(best.p1_world - best.p0_world)
+        pos_err = distance_to_line(t.p_world, best.p0_world, best.p1_world)
+        axis_err = math.degrees(math.acos(min(1.0, abs(float(t.T_world_target[:3, 1] @ axis)))))
         targets.append({
             "id": t.id, "label": t.label, "truth": best.name,
-            "position_error_m": distance_to_line(t.p_world, best.p0_world, best.p1_world),
-            "axis_error_deg": math.degrees(math.acos(min(1.0, abs(float(t.T_world_target[:3, 1] @ axis))))),
+            "position_error_m": pos_err, "axis_error_deg": axis_err,
             "radius_error_m": abs(t.diameter_m / 2 - best.radius_m),
+            # a target of the map that is none of the scene's (e.g. from false boxes): far from every true one
+            "real": bool(pos_err <= REAL_TARGET_MAX_ERROR_M and axis_err <= REAL_TARGET_MAX_AXIS_DEG),
         })
+    real = {t["id"]: t["real"] for t in targets}
     times = np.asarray(rec.t_s)
     wires, anchors = [], []
     for a in runner.anchors:
@@ -120,7 +130,8 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         time_to_tie = (a.t_tying_done - a.t_tying_start) if (a.t_tying_done and a.t_tying_start) else None
         if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(p_anchor))):
             # the simulation diverged (reported as the failure): the wire has no geometry left to judge
-            wires.append({"anchor": a.index, "target": a.target_id, "truth": g.name, "tied": False, "wrap_turns": None,
+            wires.append({"anchor": a.index, "target": a.target_id, "truth": g.name, "target_real": real[a.target_id],
+                          "tied": False, "wrap_turns": None,
                           "crossing": False, "crossing_laid": False, "crossing_now": False, "anchor_at_target": False,
                           "anchor_caught": False, "anchor_to_axis_m": None, "time_to_tie_s": time_to_tie})
             continue
@@ -137,7 +148,7 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
         caught = bool(world.truth.anchor_caught(a.index))
         crossing = bool(geo.crossing or crossing_laid or caught)
         wires.append({
-            "anchor": a.index, "target": a.target_id, "truth": g.name,
+            "anchor": a.index, "target": a.target_id, "truth": g.name, "target_real": real[a.target_id],
             "tied": bool(abs(geo.wrap_turns) >= 1.0 and crossing and at_target and a.state == "locked"),
             "wrap_turns": float(geo.wrap_turns), "crossing": crossing, "crossing_laid": crossing_laid,
             "crossing_now": bool(geo.crossing), "anchor_at_target": bool(at_target),
