@@ -41,10 +41,10 @@ from flyanchor.planner.tying import (
 )
 from flyanchor.recognition.anchor_observation import AnchorObservation
 from flyanchor.recognition.pipeline import recognise_anchors, recognise_targets
-from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
+from flyanchor.recognition.target_frame import TargetObservation
 from flyanchor.synthetic.pointmass_drone import PointMassDroneParams
 from flyanchor.synthetic.raycast import render_depth
-from flyanchor.targets.manager import TargetObservation, TargetsManager
+from flyanchor.targets.manager import TargetsManager
 from flyanchor.wire_drive.statics import tension_distribution, wire_lengths_for_pose
 
 
@@ -204,8 +204,8 @@ class DemoMission:
                                                 min_size_px=self.demo.min_box_px)
                 if d.label in ("bar", "branch")]
         for ob in recognise_targets(frame.depth_m, dets, self.K, T, self.stack.recognition):
-            if isinstance(ob, RecognisedTarget):
-                self.targets.observe(TargetObservation.from_recognised(ob))
+            if isinstance(ob, TargetObservation):
+                self.targets.observe(ob)
         dt_frame = 1.0 / self.stack.camera.rate_hz
         self.targets.predict(dt_frame)
         self.t += dt_frame

@@ -34,11 +34,12 @@ from flyanchor.planner.sequencer import ApproachMonitor, WaypointSequencer
 from flyanchor.planner.tail_wind import TailWinder
 from flyanchor.planner.tying import check_wire_budget, choose_mirror, path_world_to_target, plan_clear_tying_path_world
 from flyanchor.recognition.detection import Detector
+from flyanchor.sensors import OdomReading
 from flyanchor.recognition.cloud import strided_depth_to_points
 from flyanchor.recognition.known_targets import KnownCapsule, mask_known_targets
 from flyanchor.recognition.pipeline import recognise_anchor_candidates, recognise_targets
-from flyanchor.recognition.target_frame import TargetObservation as RecognisedTarget
-from flyanchor.targets.manager import TargetObservation, TargetsManager
+from flyanchor.recognition.target_frame import TargetObservation
+from flyanchor.targets.manager import TargetsManager
 from flyanchor.targets.obstacle_map import ObstacleMap
 from flyanchor.targets.poles import Pole, extract_poles, observe_pole, pole_reference
 from flyanchor.targets.relocalise import MapRelocaliser, MapTarget
@@ -206,25 +207,27 @@ class MissionRunner:
                 per_box = recognise_anchor_candidates(depth, dets, frame.intrinsics, T_world_camera, self.stack.recognition)
                 cands = np.array([o.p_world for obs in per_box for o in obs]).reshape(-1, 3)
         assigned = assign_observations([a.ekf for a in flying], cands) if len(cands) else [None] * len(flying)
+        odometry: dict[int, OdomReading] = {}  # this period's reading of each flying drone (one per link)
         for a, j in zip(flying, assigned):
             if a.ekf.initialized:
                 a.ekf.predict(self.dt)
-            a.ekf.update(None if j is None else cands[j], self.rig.drones[a.index].odometry())
+            odometry[a.index] = self.rig.drones[a.index].odometry()
+            a.ekf.update(None if j is None else cands[j], odometry[a.index])
             if a.ekf.initialized:
                 a.estimates.append((self.rig.time_s, a.ekf.p_world))
-        self._watch_drones()
+        self._watch_drones(odometry)
         for a in flying:
             self._control(a, a in active)
 
-    def _watch_drones(self) -> None:
-        """Every drone that should be in the air with its motors on is checked (:class:`DroneWatch`); a
-        lost one fails the phase, naming it (the mission then lands the others and holds the winches)."""
+    def _watch_drones(self, odometry: dict[int, OdomReading]) -> None:
+        """Every drone that should be in the air with its motors on is checked (:class:`DroneWatch`) on
+        this period's ``odometry`` reading (by anchor index); a lost one fails the phase, naming it (the
+        mission then lands the others and holds the winches)."""
         for a in self.anchors:
-            if a.state not in AIRBORNE_STATES:
+            if a.state not in AIRBORNE_STATES or a.index not in odometry:
                 a.watch.reset()
                 continue
-            link = self.rig.drones[a.index]
-            fault = a.watch.update(self.rig.time_s, link.odometry(), link.is_flying)
+            fault = a.watch.update(self.rig.time_s, odometry[a.index], self.rig.drones[a.index].is_flying)
             if fault is not None:
                 raise PhaseFailure(self.phase, a.index, f"drone {a.index} lost ({fault.kind.value}): {fault.reason}")
 
@@ -235,7 +238,7 @@ class MissionRunner:
         target_dets = [d for d in dets if d.label in ("bar", "branch")]
         if target_dets:
             for ob in recognise_targets(frame.depth_m, target_dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
-                if isinstance(ob, RecognisedTarget):
+                if isinstance(ob, TargetObservation):
                     if self.reloc.update(ob.p_world, ob.T_world_target[:3, 1]):
                         self.reloc_t_last_s = self.rig.time_s
         if self.poles:
@@ -377,8 +380,8 @@ class MissionRunner:
                                                                      max_range_m=c.max_range_m))
             dets = [d for d in self.detector.detect(frame.rgb) if d.label in ("bar", "branch")]
             for ob in recognise_targets(frame.depth_m, dets, frame.intrinsics, frame.T_world_camera, self.stack.recognition):
-                if isinstance(ob, RecognisedTarget):
-                    self.targets.observe(TargetObservation.from_recognised(ob))
+                if isinstance(ob, TargetObservation):
+                    self.targets.observe(ob)
             self.targets.predict(self.dt)
 
     def _usable_targets(self) -> list:

@@ -36,7 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import Z_UP_WORLD
-from flyanchor.validate import check_in_range, check_int_at_least, check_points, check_positive, check_vector
+from flyanchor.validate import (check_in_range, check_int_at_least, check_points, check_positive, check_quaternion,
+                                check_vector)
 
 
 @dataclass(frozen=True)
@@ -50,14 +51,16 @@ class Rejected:
 
 @dataclass(frozen=True)
 class TargetObservation:
-    """One wire-attachment target (bar / branch) observed in the world frame.
+    """One wire-attachment target (bar / branch) observed in the world frame: what recognition makes of
+    a box (:func:`estimate_target_frame`), and what the targets manager
+    (:class:`flyanchor.targets.manager.TargetsManager`) filters.
 
     * ``p_world`` (3,) [m; world]: frame origin, on the estimated bar axis.
-    * ``q_world_xyzw`` (4,): orientation of the target frame in the world, scipy (x, y, z, w).
-    * ``T_world_target`` (4, 4): the same pose as a transform.
+    * ``q_world_xyzw`` (4,): orientation of the target frame in the world, scipy (x, y, z, w), unit.
+    * ``T_world_target`` (4, 4): the same pose as a transform (None: made from the two).
     * ``diameter_m`` [m]: estimated bar diameter; ``visible_length_m`` [m]: 2nd–98th percentile
-      extent of the cluster along y.
-    * ``n_points``: points in the selected cluster; ``label``: detector class.
+      extent of the cluster along y (each None when not observed).
+    * ``n_points``: points in the selected cluster; ``label``: detector class (None: unknown).
     * ``surface_centroid_world`` (3,) [m; world]: raw centroid of the visible surface (the paper's origin).
     * ``radius_method``: "circle" (Kåsa fit accepted) or "silhouette".
     * ``cylinder_rms_m`` [m]: RMS depth residual of the points about the fitted cylinder (silhouette
@@ -65,19 +68,45 @@ class TargetObservation:
       best straight depth profile ``d = a + b·s`` across the bar (what a strip of a plane gives). A
       real cylinder has ``cylinder_rms_m`` ≲ ``line_rms_m``; a planar strip (a wall or the ground
       seen across a box) has ``cylinder_rms_m`` ≫ ``line_rms_m`` once its bulge exceeds the depth noise.
+
+    The arrays are read-only copies; a bad field raises ValueError naming it and its value.
     """
 
     p_world: NDArray[np.float64]
     q_world_xyzw: NDArray[np.float64]
-    T_world_target: NDArray[np.float64]
-    diameter_m: float
-    visible_length_m: float
-    n_points: int
-    label: str = ""
+    T_world_target: NDArray[np.float64] | None = None
+    diameter_m: float | None = None
+    visible_length_m: float | None = None
+    n_points: int = 0
+    label: str | None = None
     surface_centroid_world: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     radius_method: str = "silhouette"
     cylinder_rms_m: float = 0.0
     line_rms_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        p = check_vector("p_world", self.p_world, 3).copy()
+        q = check_quaternion("q_world_xyzw", self.q_world_xyzw).copy()
+        if self.T_world_target is None:
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat(q).as_matrix()
+            T[:3, 3] = p
+        else:
+            T = np.array(self.T_world_target, dtype=np.float64)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(f"T_world_target must be a finite (4, 4) transform, got {self.T_world_target!r}")
+        for arr in (p, q, T):
+            arr.flags.writeable = False
+        object.__setattr__(self, "p_world", p)
+        object.__setattr__(self, "q_world_xyzw", q)
+        object.__setattr__(self, "T_world_target", T)
+        if self.label is not None and not isinstance(self.label, str):
+            raise ValueError(f"label must be a string or None, got {self.label!r}")
+        if self.diameter_m is not None:
+            object.__setattr__(self, "diameter_m", check_positive("diameter_m", self.diameter_m))
+        if self.visible_length_m is not None:
+            object.__setattr__(self, "visible_length_m",
+                               check_positive("visible_length_m", self.visible_length_m, allow_zero=True))
 
 
 def target_axes(

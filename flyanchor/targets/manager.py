@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,7 +54,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import make_transform
-from flyanchor.validate import check_positive, check_quaternion, check_vector
+from flyanchor.recognition.target_frame import TargetObservation
+from flyanchor.validate import check_positive
 
 __all__ = [
     "TargetsConfig",
@@ -122,45 +123,6 @@ class TargetsConfig(BaseModel):
         "z", description="Target-frame axis of the half-turn symmetry (bar seen from its other side); "
         "None disables twin handling."
     )
-
-
-@dataclass(frozen=True)
-class TargetObservation:
-    """One recognised target frame.
-
-    ``p_world`` (3,) [m; world] is the target origin and ``q_world_xyzw`` (4,) the orientation of the
-    target frame in the world, scipy order (x, y, z, w). ``label`` (e.g. "bar", "branch"),
-    ``diameter_m`` [m] and ``visible_length_m`` [m] are optional.
-    """
-
-    p_world: NDArray[np.float64]
-    q_world_xyzw: NDArray[np.float64]
-    label: str | None = None
-    diameter_m: float | None = None
-    visible_length_m: float | None = None
-
-    def __post_init__(self) -> None:
-        p = check_vector("p_world", self.p_world, 3).copy()
-        q = check_quaternion("q_world_xyzw", self.q_world_xyzw).copy()
-        p.flags.writeable = False
-        q.flags.writeable = False
-        object.__setattr__(self, "p_world", p)
-        object.__setattr__(self, "q_world_xyzw", q)
-        if self.label is not None and not isinstance(self.label, str):
-            raise ValueError(f"label must be a string or None, got {self.label!r}")
-        if self.diameter_m is not None:
-            object.__setattr__(self, "diameter_m", check_positive("diameter_m", self.diameter_m))
-        if self.visible_length_m is not None:
-            object.__setattr__(
-                self, "visible_length_m", check_positive("visible_length_m", self.visible_length_m, allow_zero=True)
-            )
-
-    @classmethod
-    def from_recognised(cls, ob: Any) -> TargetObservation:
-        """The manager's observation of a recognised target frame
-        (:class:`flyanchor.recognition.target_frame.TargetObservation`): its origin, orientation, label,
-        diameter and visible length."""
-        return cls(ob.p_world, ob.q_world_xyzw, label=ob.label, diameter_m=ob.diameter_m, visible_length_m=ob.visible_length_m)
 
 
 @dataclass(frozen=True)
