@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.flyanchor-installed
 OUT    ?= out/run
 SEED   ?= 0
 
-.PHONY: run test test-fast bench lock clean
+.PHONY: run test test-fast lint bench lock clean
 
 # Debian libraries: EGL + Mesa for MuJoCo's headless rendering. Installed only when missing and root.
 SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgbm1 libusb-1.0-0
@@ -25,6 +25,11 @@ $(STAMP): pyproject.toml requirements.lock
 ## Run the main job: the simulated mission in the default scene (four_frames, shipped YOLO detector).
 run: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/flyanchor run --seed $(SEED) --out $(OUT)
+
+## Lint (ruff, the rules in pyproject.toml).
+lint: $(STAMP)
+	test -x $(BIN)/ruff || $(BIN)/python -m pip install --quiet --disable-pip-version-check ruff==0.17.8
+	$(BIN)/ruff check flyanchor tests scripts
 
 ## Run the test suite.
 test: $(STAMP)

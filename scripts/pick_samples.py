@@ -1,5 +1,6 @@
 """Pick sample renders from the held-out test split for the shipped-model test (documented in the model card)."""
-import shutil, sys
+import shutil
+import sys
 from pathlib import Path
 import numpy as np
 from flyanchor.detector.dataset import load_image, read_yolo_labels
@@ -12,7 +13,8 @@ imgs = sorted((data / "images" / "test").glob("*.jpg"))
 picked, have = [], set()
 stats = {"checked": 0, "all_found": 0}
 for p in imgs:
-    rgb = load_image(p); h, w = rgb.shape[:2]
+    rgb = load_image(p)
+    h, w = rgb.shape[:2]
     cls, gt = read_yolo_labels(data / "labels" / "test" / f"{p.stem}.txt", w, h)
     req = [(int(c), b) for c, b in zip(cls, gt) if min(b[2] - b[0], b[3] - b[1]) >= MIN_SIDE]
     if not req:
@@ -28,7 +30,8 @@ for p in imgs:
         stats["all_found"] += 1
     classes = {c for c, _ in req}
     if ok and len(picked) < 4 and (len(classes) >= 2 or not classes <= have):
-        picked.append(p); have |= classes
+        picked.append(p)
+        have |= classes
 print(stats, [p.name for p in picked], have)
 (out / "images" / "test").mkdir(parents=True, exist_ok=True)
 (out / "labels" / "test").mkdir(parents=True, exist_ok=True)

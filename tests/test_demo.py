@@ -1,6 +1,5 @@
 """End-to-end: the core library closed-loop in the analytic world, scored against truth."""
 
-import numpy as np
 import pytest
 
 from flyanchor.config import CameraConfig, StackConfig

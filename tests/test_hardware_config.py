@@ -18,7 +18,7 @@ from rich.console import Console
 from flyanchor.cli import build_parser, main
 from flyanchor.config_loader import ConfigError
 from flyanchor.hardware.cli import cmd_check_hardware
-from flyanchor.hardware.config import Geofence, GeofenceViolation, HardwareConfig, load_hardware_config
+from flyanchor.hardware.config import Geofence, GeofenceViolation, load_hardware_config
 from flyanchor.hardware.safety import SafetyGuard, SafetyStop, check_geofence
 from flyanchor.hardware.tello import ManoeuvreGate, TelloLink
 from flyanchor.sim.emulation import EmulatedTellos

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import pyrealsense2 as rs  # a main dependency: a missing install must fail, not skip
+import pyrealsense2 as rs  # noqa: F401  (a main dependency: a missing install must fail, not skip)
 
 from flyanchor.frames import look_at_camera  # noqa: E402
 from flyanchor.hardware.protocols import RgbdSource, check_rgbd_source  # noqa: E402

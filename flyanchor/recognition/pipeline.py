@@ -183,7 +183,6 @@ def _start_targets(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, int
 def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsics: CameraIntrinsics,
                     T: NDArray[np.float64], config: RecognitionConfig, depth: NDArray | None = None,
                     depth_scale: float | None = None) -> list[TargetObservation | Rejected]:
-    p_camera = T[:3, 3]
     out: list[TargetObservation | Rejected] = []
     margin = config.border_margin_px
     for det, seg in zip(dets, segments):
