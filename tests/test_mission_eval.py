@@ -47,6 +47,13 @@ def test_summary_counts_successes_failures_and_errors_against_the_goals() -> Non
     runs[0]["wires"][1]["target_real"] = False  # flown to a target that is none of the scene's
     assert summarise_runs(runs)["wires_on_non_targets"] == 1
     runs[0]["wires"][1]["target_real"] = True
+    assert s["fault_detection_s"]["n"] == 0 and s["failed_all_down"] == 0
+    lost = _report(4, success=False, pos=[0.004], rmse=[0.02], tension=1.0,
+                   failure={"phase": "tie 0", "anchor": 0, "reason": "drone 0 lost", "sim_time_s": 41.0})
+    lost.update(faults={"events": [{"kind": "vo_freeze", "anchor": 0, "t_s": 40.0}]}, safe_state={"all_down": True})
+    s2 = summarise_runs([*runs, lost])
+    assert s2["fault_detection_s"]["max"] == pytest.approx(1.0) and s2["fault_detection_s"]["n"] == 1
+    assert s2["failed_all_down"] == 1
     assert s["target_position_error_m"]["median"] == pytest.approx(0.008) and s["target_position_error_m"]["max"] == 0.03
     assert s["target_position_error_m"]["n"] == 5
     rm = s["anchor_position_rmse_m"]

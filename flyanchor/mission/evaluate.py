@@ -58,6 +58,16 @@ def _check_report(i: int, r: Any) -> dict[str, Any]:
     return r
 
 
+def _fault_detection_s(report: dict[str, Any]) -> float | None:
+    """Simulated seconds from the first timed fault (``faults.events``) to the failure naming its drone
+    (None: no timed fault, or no such failure)."""
+    events = (report.get("faults") or {}).get("events") or []
+    f = report.get("failure") or {}
+    if not events or f.get("sim_time_s") is None or f.get("anchor") != events[0].get("anchor"):
+        return None
+    return float(f["sim_time_s"]) - float(events[0]["t_s"])
+
+
 def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Summary of per-seed reports; see the module docstring. ``runs`` may be empty (rates are then None)."""
     runs = [_check_report(i, r) for i, r in enumerate(runs)]
@@ -93,6 +103,11 @@ def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "sim_time_s": stats(r.get("sim_time_s") for r in runs),
         "wall_time_s": stats(r.get("wall_time_s") for r in runs),
         "failures": [{"seed": r["seed"], **r["failure"]} for r in runs if r["failure"]],
+        # with --faults: how long after the first timed fault its drone was found lost [s], and the
+        # failed runs that ended with every drone down
+        "fault_detection_s": stats(_fault_detection_s(r) for r in runs),
+        "failed_all_down": int(sum(bool(r["failure"]) and bool((r.get("safe_state") or {}).get("all_down"))
+                                   for r in runs)),
         "failure_phases": dict(by_phase.most_common()),
         "failure_reasons": dict(by_reason.most_common()),
     }
