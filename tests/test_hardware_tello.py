@@ -321,3 +321,24 @@ def test_a_stray_ok_does_not_confirm_a_landing_the_state_does_not_show() -> None
             assert ("land", "ok") in server.log
         finally:
             link.close()
+
+
+def test_a_drone_that_lands_by_itself_is_no_longer_flying() -> None:
+    """The drone lands on its own (its low-battery landing; no ``land`` from the link): the link sees it
+    down in the state stream and no longer counts it flying."""
+    host, port = "127.0.0.29", 28929
+    with PhysicsThread(rtf=4.0) as world, TelloSdkServer(world.drone, host, state_port=port):
+        link = make_link(host, port, world, rc_rate_hz=20, deadman_s=None)
+        try:
+            link.connect()
+            link.takeoff()
+            t0 = world.sim_clock()
+            while world.sim_clock() < t0 + 2.0:  # flying and commanded: still flying
+                link.send_rc(0, 0, 0, 0)
+                time.sleep(0.02)
+            assert link.is_flying and not link.landed_by_itself
+            assert world.drone.land()  # the drone's own decision
+            assert wait_until(lambda: not link.is_flying, 10.0)
+            assert link.landed_by_itself and world.drone.mode == "landed"
+        finally:
+            link.close()

@@ -48,6 +48,9 @@ Safety
   count: the controller cannot command meanwhile, and the other drones hover.
 * take-off is refused (:class:`TakeoffRefused`, ``takeoff`` never sent) below ``min_battery_pct``.
 * :meth:`TelloLink.close` lands first if flying. :meth:`TelloLink.emergency` cuts the motors.
+* A drone that lands by itself (low battery, its watchdog) while the link flies it is seen in the
+  state stream (down for ``LANDED_CONFIRM_S``): ``is_flying`` turns False
+  (:attr:`TelloLink.landed_by_itself`), which the mission's drone watch reports.
 * Take-off and landing are confirmed by the state stream (the height ``h`` above
   ``TAKEN_OFF_HEIGHT_M`` / at most ``LANDED_HEIGHT_M`` within ``command_timeout_s`` of the ``ok``), not by
   the ``ok`` alone: the SDK's replies carry no sequence number, and a late reply to an earlier command
@@ -325,6 +328,10 @@ _QuietTello: type | None = None
 TAKEN_OFF_HEIGHT_M = 0.2
 #: a landing is confirmed when the state shows it at most this high [m] over its take-off point
 LANDED_HEIGHT_M = 0.1
+#: a flying drone whose downward range is at most this [m] (and height at most LANDED_HEIGHT_M, no
+#: vertical speed) for LANDED_CONFIRM_S [s] has landed by itself
+LANDED_TOF_M = 0.15
+LANDED_CONFIRM_S = 1.0
 
 
 class ManoeuvreGate:
@@ -409,6 +416,9 @@ class TelloLink:
         self.gate = gate if gate is not None else ManoeuvreGate()
         #: True once the deadman landed the drone (until the next take-off)
         self.deadman_landed = False
+        #: True once the state showed the drone down while the link flew it (until the next take-off)
+        self.landed_by_itself = False
+        self._down_since_s: float | None = None
         self._deadman_cmd: _RcCommand | None = None
         self._quiet_since_s = 0.0  # [s; clock] since when the controller gave no command
         self.min_battery_pct = check_in_range("min_battery_pct", min_battery_pct, 0.0, 100.0)
@@ -540,6 +550,25 @@ class TelloLink:
             self._state = st
             self._state_wall_s = time.monotonic()
             self.states_received += 1
+            self._note_landed(st, t)
+
+    def _note_landed(self, st: TelloState, t: float) -> None:
+        """A drone the link flies whose state shows it down (ToF at most ``LANDED_TOF_M``, height at most
+        ``LANDED_HEIGHT_M``, no vertical speed) for ``LANDED_CONFIRM_S`` landed by itself (its
+        low-battery or watchdog landing): it is no longer flying (called with the lock held)."""
+        tof_cm = st.fields.get("tof")
+        down = (self._flying and tof_cm is not None and tof_cm <= 100.0 * LANDED_TOF_M
+                and st.height_m <= LANDED_HEIGHT_M and abs(float(st.v_odom[2])) < 0.1)
+        if not down:
+            self._down_since_s = None
+            return
+        if self._down_since_s is None:
+            self._down_since_s = t
+        elif t - self._down_since_s >= LANDED_CONFIRM_S:
+            LOG.error("%s: the state shows the drone down for %.1f s: it landed by itself", self.name, t - self._down_since_s)
+            self._flying = False
+            self.landed_by_itself = True
+            self._down_since_s = None
 
     def state(self) -> TelloState | None:
         """The latest valid state packet, or None before the first."""
@@ -667,6 +696,7 @@ class TelloLink:
             self._rc = _RcCommand((0, 0, 0, 0), time.monotonic())
         last: str | None = None
         self.deadman_landed = False
+        self.landed_by_itself = False
         with self.gate.during():
             for _ in range(1 + self.retries):
                 last = self._request("takeoff", self.takeoff_timeout_s)
