@@ -31,6 +31,6 @@ tension_timeout_s: 120.0  # timeout of the tension phase: slack take-up, tail wi
 recognise_timeout_s: 20.0  # a drone not recognised in the camera this long after take-off fails the mission (it is reported, every drone lands) [s]
 # when a flying drone counts as lost (its link says it no longer flies, its odometry froze or it falls): the mission then fails safe, naming it
 drone_watch:
-  frozen_after_s: 1.0  # odometry repeating one reading this long is frozen [s]; a Tello sends 10 readings a second
+  frozen_after_s: 1.0  # no new odometry reading (its stamp, or unstamped its values, unchanged) this long is frozen [s]; a Tello sends 10 readings a second
   fall_speed_mps: 1.5  # sinking faster than this is falling [m/s]; above the fastest descent the PID commands (its velocity at rc 100)
   fall_time_s: 0.2  # ... for at least this long [s]

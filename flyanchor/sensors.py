@@ -113,7 +113,7 @@ class RgbdFrame:
 class OdomReading(NamedTuple):
     """One odometry reading of a drone, in its odom frame (satisfies the EKF's ``OdometryLike``).
 
-    Unpacks as ``p_odom, v_odom, yaw_odom = link.odometry()``.
+    Unpacks as ``p_odom, v_odom, yaw_odom, t_s = link.odometry()``.
     """
 
     p_odom: NDArray[np.float64]
@@ -122,6 +122,9 @@ class OdomReading(NamedTuple):
     """Velocity (3,) [m/s; odom frame]."""
     yaw_odom: float
     """Yaw [rad; odom frame, counter-clockwise about +z]."""
+    t_s: float = math.nan
+    """When the reading was made [s; the link's clock]: a link that has nothing newer returns the same
+    stamp again (NaN: the link does not say)."""
 
 
 class WinchState(NamedTuple):

@@ -98,3 +98,21 @@ def test_a_lost_drone_fails_the_mission_safely_within_2_s(fault: str, kind: str)
     assert 0.0 <= f["sim_time_s"] - events[0]["t_s"] <= 2.0
     assert report["safe_state"]["all_down"] is True  # landed, or fallen with its motors off
     assert report["drive"]["max_tension_n"] <= 180.0
+
+
+def test_a_hovering_drone_whose_quantised_state_repeats_is_not_frozen() -> None:
+    """A Tello's state is quantised (velocity in dm/s, yaw in degrees): hovering still, it repeats its
+    values for seconds. Fresh stamps keep it live; only a stamp that stops advancing is frozen."""
+    watch = DroneWatch(DroneWatchConfig(frozen_after_s=1.0))
+    still = (np.zeros(3), np.zeros(3), 0.0)
+    for k in range(300):  # 10 s of identical values, a new packet every 0.1 s
+        assert watch.update(k * DT, OdomReading(*still, t_s=0.1 * (k // 3)), True) is None
+    t_last = 0.1 * (299 // 3)
+    found = None
+    k = 300
+    while found is None and k < 400:  # the packets stop: the same stamp from now on
+        found = watch.update(k * DT, OdomReading(*still, t_s=t_last), True)
+        k += 1
+    assert found is not None and found.kind is DroneFaultKind.ODOMETRY_FROZEN
+    k_last_packet = 3 * (299 // 3)
+    assert 1.0 <= (k - 1 - k_last_packet) * DT <= 1.0 + 3 * DT  # a second after the last packet

@@ -112,7 +112,7 @@ def test_sim_drone_link_flies_and_refuses_low_battery(world: SimWorld) -> None:
     assert link.is_flying
     link.send_rc(0, 0, 30, 0)
     world.advance(2.5)
-    p, v, yaw = link.odometry()
+    p, v, yaw, _ = link.odometry()
     assert p[2] > 0.2 and np.isfinite(yaw)
     with pytest.raises(ValueError, match="c \\(up\\)"):
         link.send_rc(0, 0, 120, 0)

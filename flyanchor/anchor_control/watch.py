@@ -5,9 +5,10 @@ drone in the air with its motors on, and names the first sign that it is not:
 
 * ``not_flying`` — the link says the drone no longer flies (it landed by itself, or its motors
   stopped);
-* ``odometry_frozen`` — its odometry has repeated the same reading, bit for bit, for
-  ``frozen_after_s`` (the stream stopped or froze: a live visual odometry never repeats itself for
-  that long, noise alone changes it);
+* ``odometry_frozen`` — no new odometry reading for ``frozen_after_s``: the reading's stamp
+  (:attr:`~flyanchor.sensors.OdomReading.t_s`) has not advanced, or, from a link that stamps nothing,
+  the same reading bit for bit (the stream stopped or froze; a hovering Tello's quantised state can
+  repeat its values, never its stamp);
 * ``falling`` — its odometry has sunk faster than ``fall_speed_mps`` for ``fall_time_s`` (faster
   than any descent the controller commands: the motors stopped).
 
@@ -16,6 +17,7 @@ Pure logic over readings; the mission decides what to do (it fails safe, naming 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -32,7 +34,7 @@ class DroneWatchConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    frozen_after_s: float = Field(1.0, gt=0.0, le=10.0, description="odometry repeating one reading this long is frozen [s]; a Tello sends 10 readings a second")
+    frozen_after_s: float = Field(1.0, gt=0.0, le=10.0, description="no new odometry reading (its stamp, or unstamped its values, unchanged) this long is frozen [s]; a Tello sends 10 readings a second")
     fall_speed_mps: float = Field(1.5, gt=0.0, le=20.0, description="sinking faster than this is falling [m/s]; above the fastest descent the PID commands (its velocity at rc 100)")
     fall_time_s: float = Field(0.2, ge=0.0, le=5.0, description="... for at least this long [s]")
 
@@ -76,18 +78,18 @@ class DroneWatch:
             return DroneFault(DroneFaultKind.NOT_FLYING, t_s, "the drone's link reports it no longer flies "
                                                               "(it landed by itself or its motors stopped)")
         last = self._last
-        if last is not None and _same_reading(last, odometry):
+        if last is not None and _no_newer(last, odometry):
             if self._same_since_s is None:
                 self._same_since_s = t_s
         else:
             self._same_since_s = None
         self._last = OdomReading(np.array(odometry.p_odom, dtype=np.float64), np.array(odometry.v_odom, dtype=np.float64),
-                                 float(odometry.yaw_odom))
+                                 float(odometry.yaw_odom), float(odometry.t_s))
         if self._same_since_s is not None:
             frozen_s = t_s - self._same_since_s
             if frozen_s + 1e-9 >= c.frozen_after_s:
                 return DroneFault(DroneFaultKind.ODOMETRY_FROZEN, t_s,
-                                  f"its odometry repeated one reading for {frozen_s:.1f} s (stream stopped or frozen)")
+                                  f"no new odometry reading for {frozen_s:.1f} s (stream stopped or frozen)")
         vz = float(np.asarray(odometry.v_odom, dtype=np.float64)[2])
         if vz < -c.fall_speed_mps:
             if self._sinking_since_s is None:
@@ -100,6 +102,10 @@ class DroneWatch:
         return None
 
 
-def _same_reading(a: OdomReading, b: OdomReading) -> bool:
+def _no_newer(a: OdomReading, b: OdomReading) -> bool:
+    """Whether ``b`` is no newer than ``a``: the same stamp, or (unstamped) the same values."""
+    ta, tb = float(a.t_s), float(b.t_s)
+    if math.isfinite(ta) and math.isfinite(tb):
+        return tb <= ta
     return (float(a.yaw_odom) == float(b.yaw_odom) and np.array_equal(a.p_odom, b.p_odom)
             and np.array_equal(a.v_odom, b.v_odom))

@@ -595,7 +595,7 @@ class TelloLink:
             st = self._state
             if st is None:
                 raise DroneLinkError(f"{self.name}: no state received yet")
-            return OdomReading(self._p_odom.copy(), st.v_odom.copy(), st.yaw_odom)
+            return OdomReading(self._p_odom.copy(), st.v_odom.copy(), st.yaw_odom, st.t_s)
 
     def _reset_odometry(self) -> None:
         with self._lock:

@@ -88,7 +88,7 @@ class TelemetryRecorder:
             for i, d in enumerate(rig.drones):
                 entry: dict[str, Any] = {"name": d.name, "flying": bool(d.is_flying)}
                 try:
-                    p, v, yaw = d.odometry()
+                    p, v, yaw, _ = d.odometry()
                     entry.update(p_odom=_round(p), v_odom=_round(v), yaw_odom=round(float(yaw), 4))
                 except Exception:
                     pass

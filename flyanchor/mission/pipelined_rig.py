@@ -308,7 +308,7 @@ class SnapshotDroneLink:
     def odometry(self) -> OdomReading:
         """The drone's VO at the snapshot, in its odom frame, with fresh white noise."""
         p, v, yaw = self._rig.snapshot.odometry(self.index)
-        return OdomReading(p, np.asarray(v, dtype=np.float64), float(yaw))
+        return OdomReading(p, np.asarray(v, dtype=np.float64), float(yaw), self._rig.snapshot.t_s)
 
     @property
     def is_flying(self) -> bool:

@@ -110,7 +110,8 @@ class SimDroneLink:
     def odometry(self) -> OdomReading:
         """The drone's VO in its odom frame: (p_odom [m], v_odom [m/s], yaw_odom [rad])."""
         m = self.world.drone_odometry(self.index)
-        return OdomReading(np.asarray(m.p_odom, dtype=np.float64), np.asarray(m.v_odom, dtype=np.float64), float(m.yaw_odom))
+        return OdomReading(np.asarray(m.p_odom, dtype=np.float64), np.asarray(m.v_odom, dtype=np.float64), float(m.yaw_odom),
+                           float(m.t_s))
 
     @property
     def is_flying(self) -> bool:

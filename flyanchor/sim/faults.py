@@ -242,7 +242,7 @@ class _FaultyDroneLink(_Wrapper):
             return self._last
         reading = self.inner.odometry()
         self._last = OdomReading(np.array(reading.p_odom, dtype=np.float64), np.array(reading.v_odom, dtype=np.float64),
-                                 float(reading.yaw_odom))
+                                 float(reading.yaw_odom), float(reading.t_s))
         return reading
 
     @property
