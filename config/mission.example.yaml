@@ -29,6 +29,7 @@ phase_timeout_s: 60.0  # timeout of each phase [s]
 tying_timeout_s: 120.0  # timeout of the tying flight: a side's paths with the extra turn took 43–47 s in four_frames and once more than phase_timeout_s (60 s: the mission failed in 'tying') [s]
 tension_timeout_s: 120.0  # timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]
 recognise_timeout_s: 20.0  # a drone not recognised in the camera this long after take-off fails the mission (it is reported, every drone lands) [s]
+camera_loss_timeout_s: null  # a flying drone without an accepted camera fix this long fails the phase, naming it (its EKF coasts on odometry until then) [s]; null: never (each anchor's longest gap is reported as max_camera_gap_s)
 # when a flying drone counts as lost (its link says it no longer flies, its odometry froze or it falls): the mission then fails safe, naming it
 drone_watch:
   frozen_after_s: 1.0  # no new odometry reading (its stamp, or unstamped its values, unchanged) this long is frozen [s]; a Tello sends 10 readings a second

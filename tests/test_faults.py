@@ -116,3 +116,18 @@ def test_a_hovering_drone_whose_quantised_state_repeats_is_not_frozen() -> None:
     assert found is not None and found.kind is DroneFaultKind.ODOMETRY_FROZEN
     k_last_packet = 3 * (299 // 3)
     assert 1.0 <= (k - 1 - k_last_packet) * DT <= 1.0 + 3 * DT  # a second after the last packet
+
+
+@pytest.mark.slow
+def test_camera_loss_past_its_bound_fails_the_phase_naming_the_drone() -> None:
+    """With ``frame_drop=0.5`` and a 0.3 s camera-loss bound, some gap between accepted fixes exceeds
+    the bound once the drone is up: the phase fails naming it, and every drone lands."""
+    from flyanchor.mission.runner import MissionConfig
+    from flyanchor.mission.simrun import run_simulated_mission
+
+    report = run_simulated_mission("cliff", 0, detector="oracle", camera_rate_hz=10.0, faults="frame_drop=0.5",
+                                   mission_config=MissionConfig(camera_loss_timeout_s=0.3))
+    f = report["failure"]
+    assert f is not None and f["anchor"] == 0 and "camera_loss_timeout_s" in f["reason"], f
+    assert report["anchors"][0]["max_camera_gap_s"] > 0.3
+    assert report["safe_state"]["all_down"] is True

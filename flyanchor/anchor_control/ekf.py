@@ -426,6 +426,11 @@ class AnchorEkf:
         return F
 
     @property
+    def s_since_camera_fix(self) -> float:
+        """Time since the last accepted camera fix [s] (predictions counted; 0 before initialisation)."""
+        return float(self._s_since_fix)
+
+    @property
     def gate_radius_m(self) -> float:
         """Current gate radius [m]: ``c_anchor_m``, after initialisation grown by ``gate_growth_mps``
         per second since the last accepted camera fix, at most ``gate_max_m`` (never below c_anchor_m)."""

@@ -87,6 +87,10 @@ class MissionConfig(BaseModel):
     tension_timeout_s: float = Field(120.0, gt=0.0, description="timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]")
     recognise_timeout_s: float = Field(20.0, gt=0.0, description="a drone not recognised in the camera this long after "
                                        "take-off fails the mission (it is reported, every drone lands) [s]")
+    camera_loss_timeout_s: float | None = Field(None, gt=0.0, le=600.0,
+                                                description="a flying drone without an accepted camera fix this long fails the phase, naming it "
+                                                            "(its EKF coasts on odometry until then) [s]; null: never (each anchor's longest gap "
+                                                            "is reported as max_camera_gap_s)")
     drone_watch: DroneWatchConfig = Field(default_factory=DroneWatchConfig,
                                           description="when a flying drone counts as lost (its link says it no longer "
                                                       "flies, its odometry froze or it falls): the mission then fails "
@@ -136,6 +140,7 @@ class Anchor:
     rewinding: bool = False  # locked, and being wound in again because its tension fell below the lock tension
     estimates: list[tuple[float, NDArray[np.float64]]] = field(default_factory=list)
     watch: DroneWatch = field(default_factory=DroneWatch)  # whether it is still a live, airborne drone
+    max_camera_gap_s: float = 0.0  # longest time without an accepted camera fix while flying, once recognised [s]
 
 
 class MissionRunner:
@@ -230,6 +235,13 @@ class MissionRunner:
             fault = a.watch.update(self.rig.time_s, odometry[a.index], self.rig.drones[a.index].is_flying)
             if fault is not None:
                 raise PhaseFailure(self.phase, a.index, f"drone {a.index} lost ({fault.kind.value}): {fault.reason}")
+            if a.ekf.initialized:
+                gap = a.ekf.s_since_camera_fix
+                a.max_camera_gap_s = max(a.max_camera_gap_s, gap)
+                limit = self.config.camera_loss_timeout_s
+                if limit is not None and gap > limit:
+                    raise PhaseFailure(self.phase, a.index, f"drone {a.index}: no camera fix for {gap:.1f} s (> "
+                                                            f"camera_loss_timeout_s {limit:g} s): the camera lost it")
 
     def _relocalise(self, frame: Any, dets: list) -> None:
         """Targets and poles seen again in ``frame`` (its detections ``dets``) update the V-SLAM drift estimate."""
