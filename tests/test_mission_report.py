@@ -209,7 +209,9 @@ def test_target_out_of_wire_reach_is_refused_before_take_off_and_recording_chang
     r = run_simulated_mission(SCENE, SEED, detector="oracle", camera_rate_hz=CAMERA_HZ, stack_config=_short_wire(),
                               mission_config=FRONT, out_dir=tmp_path / "rec", record=RecordingConfig(camera_rate_hz=5.0))
     on_disk = check_report(_strict_json(tmp_path / "rec" / "report.json"))
-    assert on_disk["failure"] == f and on_disk["success"] is False and r["recording"]["frames"] >= 5
+    # the report names the failure as the runner did, its time on the simulated clock
+    assert on_disk["failure"] == {**{k: v for k, v in f.items() if k != "time_s"}, "sim_time_s": f["time_s"]}
+    assert on_disk["success"] is False and r["recording"]["frames"] >= 5
     assert on_disk["safe_state"]["drone_modes"] == ["landed"]
     (t,) = on_disk["targets"]
     assert t["position_error_m"] == pytest.approx(err, abs=1e-12)  # identical run with the recorder attached
@@ -238,7 +240,7 @@ def test_ctrl_c_mid_run_leaves_a_readable_recording_and_a_partial_report(tmp_pat
     assert len(t_rgb) >= 4 and len(t_det) >= 3 and set(t_det) <= t_rgb  # written up to the interrupt, boxes with their frame
     r = check_report(_strict_json(out / "report.json"))
     assert r["interrupted"] is True and r["success"] is False
-    assert r["failure"] == {"phase": "scan", "anchor": None, "reason": "interrupted (Ctrl-C)"}
+    assert r["failure"] == {"phase": "scan", "anchor": None, "reason": "interrupted (Ctrl-C)", "sim_time_s": r["sim_time_s"]}
 
 
 class DivergingWorld:
