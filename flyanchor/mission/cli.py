@@ -134,6 +134,10 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.mission.progress import MissionProgress
 
     if getattr(args, "hardware", None) is not None:  # the mission on real devices: flyanchor.mission.hardware_run
+        if getattr(args, "faults", None) is not None:
+            console.print("[red]--faults: simulated runs only (the simulator injects them), not with --hardware[/red]",
+                          highlight=False, soft_wrap=True)
+            return 2
         from flyanchor.mission.hardware_run import cmd_run_hardware
 
         return cmd_run_hardware(args, console)
