@@ -117,7 +117,7 @@ class DroneLink(Protocol):
     * ``land()``, ``emergency()`` (motors off at once: the drone falls).
     * ``send_rc(a, b, c, d)`` — integers -100..100: right, forward, up, clockwise yaw (Tello rc units,
       the only non-SI values in the stack). A real link keeps re-sending the latest command.
-    * ``odometry()`` → :class:`OdomReading` ``(p_odom [m], v_odom [m/s], yaw_odom [rad])`` in the
+    * ``odometry()`` → :class:`OdomReading` ``(p_odom [m], v_odom [m/s], yaw_odom [rad], t_s [s])`` in the
       drone's odom frame.
     * ``is_flying`` — True between a successful take-off and a landing / emergency.
     * ``close()`` — lands first if flying, then releases the link.

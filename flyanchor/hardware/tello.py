@@ -587,7 +587,8 @@ class TelloLink:
         return 0 if self._listener is None else self._listener.dropped_foreign
 
     def odometry(self) -> OdomReading:
-        """(p_odom [m], v_odom [m/s], yaw_odom [rad]) in the odom frame (FLU, origin at take-off).
+        """(p_odom [m], v_odom [m/s], yaw_odom [rad], t_s [s]: the state packet's arrival on ``clock``)
+        in the odom frame (FLU, origin at take-off).
 
         :class:`DroneLinkError` before the first state packet.
         """

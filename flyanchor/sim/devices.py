@@ -108,7 +108,7 @@ class SimDroneLink:
         self.world.rc(self.index, *check_rc(a, b, c, d))
 
     def odometry(self) -> OdomReading:
-        """The drone's VO in its odom frame: (p_odom [m], v_odom [m/s], yaw_odom [rad])."""
+        """The drone's VO in its odom frame: (p_odom [m], v_odom [m/s], yaw_odom [rad], t_s [s; simulated])."""
         m = self.world.drone_odometry(self.index)
         return OdomReading(np.asarray(m.p_odom, dtype=np.float64), np.asarray(m.v_odom, dtype=np.float64), float(m.yaw_odom),
                            float(m.t_s))
