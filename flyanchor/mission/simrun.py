@@ -234,7 +234,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
         rig = _build_rig(world, link, sim_loop, 1.0 / mission_config.control_rate_hz)
         if hasattr(rig, "close"):
             stack_cm.callback(rig.close)  # before world.close: udp links land and release their sockets first
-        rig.on_wait.append(interrupts.check)  # first: an interrupt stops the mission before anything is recorded
+        rig.on_wait.append(interrupts.check)  # before the recorders: an interrupt stops the mission before they record
         truth = TruthRecorder(world)
         rig.on_wait.append(truth)
         pacer = None
