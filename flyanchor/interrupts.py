@@ -38,9 +38,6 @@ class Interrupted(KeyboardInterrupt):
         """The shell's exit status for that signal: 128 + its number."""
         return 128 + self.signum
 
-    def __str__(self) -> str:
-        return str(self.args[0])
-
 
 def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)

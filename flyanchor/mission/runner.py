@@ -113,7 +113,8 @@ def load_mission_config(path: str | Path) -> MissionConfig:
     return load_model(path, MissionConfig)
 
 
-#: anchor states in which its drone flies with its motors on (watched by :class:`DroneWatch`)
+#: anchor states in which its drone flies with its motors on: tracked, controlled and watched
+#: (:class:`DroneWatch`) every control period
 AIRBORNE_STATES = ("takeoff", "hold", "tying", "flown", "tension", "winding", "seating")
 
 
@@ -191,7 +192,7 @@ class MissionRunner:
         """One control period: frame (if any) → anchor recognition → EKFs (camera + odometry) → PIDs."""
         self.rig.wait(self.dt)
         self._keep_locked_taut()
-        flying = [a for a in self.anchors if a.state not in ("parked", "landed", "locked", "hanging")]
+        flying = [a for a in self.anchors if a.state in AIRBORNE_STATES]
         frame = self.rig.camera.read() if flying else None  # a frame nobody looks at is not taken
         cands = np.zeros((0, 3))
         if self.reloc is not None:
@@ -229,7 +230,7 @@ class MissionRunner:
         this period's ``odometry`` reading (by anchor index); a lost one fails the phase, naming it (the
         mission then lands the others and holds the winches)."""
         for a in self.anchors:
-            if a.state not in AIRBORNE_STATES or a.index not in odometry:
+            if a.index not in odometry:  # not flying this period
                 a.watch.reset()
                 continue
             fault = a.watch.update(self.rig.time_s, odometry[a.index], self.rig.drones[a.index].is_flying)
