@@ -270,6 +270,37 @@ def test_an_estimate_knocked_off_past_the_gate_reacquires_only_with_gate_growth(
         assert f.gate_radius_m == pytest.approx(0.3)  # back to the nominal gate while fixes arrive
 
 
+def test_after_a_camera_gap_spurious_detections_are_not_fused_and_the_drone_is_after_one_more_frame() -> None:
+    """The drone hovers unseen for 1 s (behind its bar): then one spurious detection per frame, each
+    somewhere else in the gate, is never fused, while the drone seen again at a steady offset is fused
+    from its second frame on. With ``confirm_after_s`` None the first spurious one is fused at once."""
+    rng = np.random.default_rng(5)
+    od = AnchorOdometry(np.array([0.0, 0.0, 0.8]), np.zeros(3), 0.0)
+    for confirm in (0.5, None):
+        f = AnchorEkf(T_WORLD_INIT, AnchorEkfConfig(c_anchor_m=0.3, confirm_after_s=confirm))
+        assert f.update([1.0, 2.0, 0.8], od) == "init"
+        for _ in range(30):
+            f.predict(1.0 / 30.0)
+            f.update(None, od)
+        p0 = f.p_world
+        fused = []
+        for _ in range(30):
+            f.predict(1.0 / 30.0)
+            d = rng.normal(size=3)
+            fused.append(f.update(p0 + rng.uniform(0.1, 0.35) * d / np.linalg.norm(d), od) == "both")
+        if confirm is None:
+            assert fused[0]
+            continue
+        assert not any(fused) and f.n_camera_unconfirmed == 30 and f.n_camera_accepted == 1  # the first fix
+        np.testing.assert_allclose(f.p_world, p0, atol=0.02)
+        p_seen = p0 + np.array([0.12, 0.0, 0.0])  # the estimate drifted 12 cm while the drone was unseen
+        kinds = []
+        for _ in range(3):
+            f.predict(1.0 / 30.0)
+            kinds.append(f.update(p_seen + rng.normal(0.0, 0.01, 3), od))
+        assert kinds == ["odom", "both", "both"]
+
+
 # --------------------------------------------------------------------------------------------------
 # Synthetic flights
 # --------------------------------------------------------------------------------------------------

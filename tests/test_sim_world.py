@@ -187,7 +187,7 @@ def test_the_wires_drawn_are_those_in_view_and_the_image_is_as_with_every_segmen
 
     from flyanchor.sim.scenario import DepthNoiseSpec
 
-    w = SimWorld("four_frames", seed=0)
+    w = SimWorld("four_frames", seed=0, config=SimWorldConfig(wire_render_merge_m=0.0))
     try:
         w.camera.noise = DepthNoiseSpec(enabled=False, min_range_m=0.0, max_range_m=50.0)
         w.set_helipads(True)

@@ -50,7 +50,10 @@ Gating (so several drones can be observed at once): the first camera detection i
 within ``c_anchor_m`` of the ``init`` frame's z axis (and not below the pad); afterwards only within
 the gate radius of the current estimate ``p``: ``c_anchor_m`` (the paper's gate), grown by
 ``gate_growth_mps`` per second without an accepted fix up to ``gate_max_m``; a fix re-acquired
-beyond ``c_anchor_m`` widens the position and velocity covariance first, so it pulls the estimate back. Among several detections a filter takes the nearest one
+beyond ``c_anchor_m`` widens the position and velocity covariance first, so it pulls the estimate back.
+A detection beyond ``c_anchor_m``, or one after ``confirm_after_s`` without a fix, is fused only when
+a second one confirms it: at the same offset from the estimate (``confirm_radius_m``) within
+``confirm_window_s``. Among several detections a filter takes the nearest one
 that passes its gate (:meth:`AnchorEkf.select_observation`); :func:`assign_observations` resolves
 several filters jointly with a unique assignment.
 """
@@ -117,6 +120,19 @@ class AnchorEkfConfig(BaseModel):
     )
     gate_max_m: float = Field(
         0.8, gt=0.0, description="Largest gate radius the growth reaches [m]."
+    )
+    confirm_after_s: float | None = Field(
+        0.5, gt=0.0, description="A camera detection that comes after this long without an accepted fix [s], or "
+        "one beyond c_anchor_m, is fused only once a second detection within confirm_window_s lies at the same "
+        "offset from the estimate (within confirm_radius_m): a drone seen again stays where it was seen, a spurious "
+        "box on the background lands elsewhere each frame. None: every detection in the gate is fused at once."
+    )
+    confirm_radius_m: float = Field(
+        0.1, gt=0.0, description="Largest difference of the two offsets from the estimate [m; world] that confirms "
+        "a detection (a few camera σ plus the drone's motion that the odometry does not explain)."
+    )
+    confirm_window_s: float = Field(
+        0.5, gt=0.0, description="Longest time between a detection and the one that confirms it [s]."
     )
     init_gate_min_height_m: float = Field(
         0.0, description="Smallest height [m] along the init frame's z axis at which a first detection is "
@@ -314,7 +330,10 @@ class AnchorEkf:
         self.n_camera_accepted = 0
         self.n_camera_rejected = 0
         self.n_reacquired = 0
+        self.n_camera_unconfirmed = 0
         self._s_since_fix = 0.0  # time since the last accepted camera fix [s]
+        self._candidate_offset: NDArray[np.float64] | None = None  # detection − estimate awaiting confirmation [m; world]
+        self._s_since_candidate = 0.0  # its age [s]
 
     # -- read access -------------------------------------------------------------------------------
     @property
@@ -445,6 +464,7 @@ class AnchorEkf:
         if not self._initialized or dt == 0.0:
             return
         self._s_since_fix += dt
+        self._s_since_candidate += dt
         x_p = self._x_p
         x_p += np.multiply(self._x_v, dt, out=self._tmp3)  # p += dt v
         # F P Fᵀ with F = I + dt·E (E copies v into p): rows then columns, in place.
@@ -503,7 +523,10 @@ class AnchorEkf:
                 dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             else:
                 dist = self.init_axis_distance(np.array(cam))
-            if dist <= self.gate_radius_m:
+            if dist <= self.gate_radius_m and self._initialized and not self._confirmed(cam, xl, dist):
+                self.n_camera_unconfirmed += 1
+                cam = None
+            elif dist <= self.gate_radius_m:
                 self.n_camera_accepted += 1
                 if self._initialized and dist > self._c_anchor:
                     # re-acquired beyond the nominal gate: the estimate was off by about dist, so its
@@ -534,6 +557,23 @@ class AnchorEkf:
         self._correct(kind, xl, cam, od)
         self.last_update = kind
         return kind
+
+    def _confirmed(self, cam: tuple[float, float, float], xl: list[float], dist: float) -> bool:
+        """Whether the in-gate detection ``cam`` [m; world] may be fused now (see
+        ``AnchorEkfConfig.confirm_after_s``); an unconfirmed one is kept as the candidate for the next."""
+        c = self.config
+        if c.confirm_after_s is None or (dist <= self._c_anchor and self._s_since_fix <= c.confirm_after_s):
+            return True
+        off = np.array([cam[0] - xl[0], cam[1] - xl[1], cam[2] - xl[2]])
+        prev = self._candidate_offset
+        if prev is not None and self._s_since_candidate <= c.confirm_window_s:
+            d = off - prev
+            if math.sqrt(float(d @ d)) <= c.confirm_radius_m:
+                self._candidate_offset = None
+                return True
+        self._candidate_offset = off
+        self._s_since_candidate = 0.0
+        return False
 
     @staticmethod
     def _check_odom(odom: OdometryLike) -> tuple[float, float, float, float, float, float, float]:

@@ -120,6 +120,9 @@ anchor_ekf:
   c_anchor_m: 0.3  # Gate radius c_anchor [m]: first detection within this of the init z axis, later ones within this of the estimated position.
   gate_growth_mps: 0.1  # Once initialised, the gate radius grows by this much per second without an accepted camera fix [m/s] (0: the paper's fixed gate), so an estimate knocked off by more than c_anchor (a drone whipped round by its wire) re-acquires its drone instead of refusing it for ever.
   gate_max_m: 0.8  # Largest gate radius the growth reaches [m].
+  confirm_after_s: 0.5  # A camera detection that comes after this long without an accepted fix [s], or one beyond c_anchor_m, is fused only once a second detection within confirm_window_s lies at the same offset from the estimate (within confirm_radius_m): a drone seen again stays where it was seen, a spurious box on the background lands elsewhere each frame. None: every detection in the gate is fused at once.
+  confirm_radius_m: 0.1  # Largest difference of the two offsets from the estimate [m; world] that confirms a detection (a few camera σ plus the drone's motion that the odometry does not explain).
+  confirm_window_s: 0.5  # Longest time between a detection and the one that confirms it [s].
   init_gate_min_height_m: 0.0  # Smallest height [m] along the init frame's z axis at which a first detection is accepted (0: not below the pad).
   accel_sigma_mps2: 1.0  # σ_a [m/s²] of the white acceleration held constant over each predict step.
   theta_rw_sigma_rad_per_sqrt_s: 0.05  # Random-walk density of anchorθodom [rad/√s] (drone yaw changes).

@@ -21,7 +21,7 @@ from typing import Any
 from rich.console import Console
 
 from flyanchor.mission.eval_cli import cmd_eval, register_eval
-from flyanchor.mission.simrun import (SIM_LOOP_CHOICES, LinkNotAvailable, check_link, check_profile, resolve_detector_spec,
+from flyanchor.mission.simrun import (SIM_LOOP_CHOICES, LinkNotAvailable, check_link, check_profile, resolve_detector_spec, resolve_sim_loop,
                                      run_simulated_mission)
 
 __all__ = ["LinkNotAvailable", "cmd_eval", "cmd_run", "recording_config_from_args", "register", "run_simulated_mission"]
@@ -63,6 +63,8 @@ def _checked_options(args: argparse.Namespace, console: Console) -> Any:
         if out is not None and Path(out).exists() and not Path(out).is_dir():
             raise ValueError(f"--out {out}: exists and is not a folder")
         check_link(args.link)
+        if hasattr(args, "sim_loop"):
+            args.sim_loop = resolve_sim_loop(args.sim_loop, getattr(args, "profile", False))
         check_profile(getattr(args, "profile", False), args.link, getattr(args, "sim_loop", "lockstep"))
         resolve_detector_spec(args.detector)
         if getattr(args, "config", None) is not None:  # validated before anything is shown or built
@@ -176,11 +178,11 @@ def _add_common(p: argparse.ArgumentParser, scenes: bool = False) -> None:
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
                    help="drone link: 'sim' in-process lock-step (deterministic); 'udp' every drone through DJITelloPy and "
                         "the Tello SDK emulator on loopback (127.0.0.2, 127.0.0.3, ...; simulated time, not bit-deterministic)")
-    p.add_argument("--sim-loop", choices=SIM_LOOP_CHOICES, default="lockstep",
-                   help="with --link sim: 'lockstep' (default) commands act at once and the physics waits for the stack; "
-                        "'pipelined' the stack's commands act one control period after the readings they follow, as on the "
-                        "robot, and the physics of that period runs on a second core beside the stack (faster; its outcomes "
-                        "are not yet evaluated over many seeds); 'pipelined-serial' the same run on one thread (identical results)")
+    p.add_argument("--sim-loop", choices=SIM_LOOP_CHOICES, default=None,
+                   help="with --link sim: 'pipelined' (default; 'lockstep' with --profile) the stack's commands act one "
+                        "control period after the readings they follow, as on the robot, and the physics of that period runs "
+                        "on a second core beside the stack; 'pipelined-serial' the same run on one thread (identical results); "
+                        "'lockstep' commands act at once and the physics waits for the stack")
     p.add_argument("--camera-rate-hz", type=float, default=None, help="override the scene's camera rate [Hz]")
     p.add_argument("--config", default=None, help="stack config YAML")
     p.add_argument("--mission", default=None, help="mission config YAML (phase timeouts, tensions, scan aims; "

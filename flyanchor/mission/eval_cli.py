@@ -66,8 +66,8 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
     from flyanchor.mission.evaluate import write_summary
     from flyanchor.mission.simrun import (
         check_link,
-        check_sim_loop,
         resolve_detector_spec,
+        resolve_sim_loop,
     )
     from flyanchor.mission.versions import collect_versions
 
@@ -75,7 +75,7 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
     try:
         check_run_numbers(args)
         check_link(args.link)
-        check_sim_loop(args.sim_loop)
+        args.sim_loop = resolve_sim_loop(args.sim_loop)
         resolve_detector_spec(args.detector)
         record = recording_config_from_args(args)
         if args.jobs is not None and args.jobs < 1:

@@ -78,7 +78,7 @@ class RunSpec:
     seed: int
     detector: str = "yolo"
     link: str = "sim"
-    sim_loop: str = "lockstep"
+    sim_loop: str = "pipelined"
     camera_rate_hz: float | None = None
     stack_config: str | None = None
     mission_config: str | None = None

@@ -112,7 +112,8 @@ def score(world: SimWorld, runner: MissionRunner, log: dict[str, Any], rec: Trut
                         "max_error_m": float(np.max(e)) if e.size else None,
                         "flight_rmse_m": float(np.sqrt(np.mean(e_all**2))) if e_all.size else None,
                         "state": a.state, "target": a.target_id, "recognised": bool(a.ekf.initialized),
-                        "camera_fixes": int(a.ekf.n_camera_accepted), "max_camera_gap_s": float(a.max_camera_gap_s),
+                        "camera_fixes": int(a.ekf.n_camera_accepted), "camera_fixes_unconfirmed": int(a.ekf.n_camera_unconfirmed),
+                        "max_camera_gap_s": float(a.max_camera_gap_s),
                         "drone_mode": world.drones[a.index].mode,
                         # the tail winding after the tying path: turns flown, and whether it came in close
                         "tail_wind_turns": None if a.winder is None else float(a.winder.turns),

@@ -40,13 +40,16 @@ DetectorSpec = Union[str, Path, Callable[[Any], Any]]
 #: Drone links a simulated mission can run over.
 LINK_CHOICES: tuple[str, ...] = ("sim", "udp")
 
-#: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``lockstep``
-#: (default): commands act at once, the physics waits for the stack (:class:`~flyanchor.mission.sim_rig.SimRig`);
-#: ``pipelined``: the stack's commands act one control period after the readings they follow and the
+#: How the ``sim`` link's loop runs (:func:`run_simulated_mission`'s ``sim_loop``): ``pipelined``
+#: (default): the stack's commands act one control period after the readings they follow and the
 #: physics of that period runs on a second thread beside the stack
 #: (:class:`~flyanchor.mission.pipelined_rig.PipelinedSimRig`); ``pipelined-serial``: the same run with
-#: everything on one thread, one part after another (same results bit for bit).
+#: everything on one thread, one part after another (same results bit for bit); ``lockstep``: commands
+#: act at once, the physics waits for the stack (:class:`~flyanchor.mission.sim_rig.SimRig`; the loop
+#: that ``--profile`` times).
 SIM_LOOP_CHOICES: tuple[str, ...] = ("lockstep", "pipelined", "pipelined-serial")
+#: The loop of a ``sim`` run that names none and asks for no profile.
+DEFAULT_SIM_LOOP = "pipelined"
 
 
 class LinkNotAvailable(ValueError):
@@ -65,6 +68,14 @@ def check_sim_loop(sim_loop: str) -> str:
     if sim_loop in SIM_LOOP_CHOICES:
         return sim_loop
     raise ValueError(f"sim_loop must be one of {list(SIM_LOOP_CHOICES)}, got {sim_loop!r}")
+
+
+def resolve_sim_loop(sim_loop: str | None, profile: bool = False) -> str:
+    """``sim_loop`` checked (:func:`check_sim_loop`), or when None the default: ``lockstep`` with a
+    ``profile`` (the loop it times), else :data:`DEFAULT_SIM_LOOP`."""
+    if sim_loop is None:
+        return "lockstep" if profile else DEFAULT_SIM_LOOP
+    return check_sim_loop(sim_loop)
 
 
 def check_profile(profile: bool, link: str, sim_loop: str) -> None:
@@ -154,7 +165,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
                           figures: bool = True, mission_config: Any = None, world_config: Any = None,
                           progress: Callable[[str], None] | None = None,
                           display: Any = None, settle_timeout_s: float = 10.0, realtime: bool = False,
-                          sim_loop: str = "lockstep", detector_threads: int | None = None,
+                          sim_loop: str | None = None, detector_threads: int | None = None,
                           profile: bool = False, faults: Any = None) -> dict[str, Any]:
     """Run the mission on ``scene`` (a scenario name or YAML path) with ``seed``; returns the report dict.
 
@@ -171,8 +182,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     ``attach(rig, runner)``. After the runner stops, time runs on up to ``settle_timeout_s`` [s] so that
     the drones it told to land are down; the report's ``safe_state`` says whether they are.
     ``realtime``: pace the simulated clock to the wall clock (:class:`~flyanchor.mission.pacing.RealTimePacer`;
-    the report's ``realtime`` gives the pacing summary, None when off); the run stays lock-step and its
-    results do not change. ``sim_loop``: how the ``sim`` link runs (:data:`SIM_LOOP_CHOICES`; the
+    the report's ``realtime`` gives the pacing summary, None when off); its results do not change.
+    ``sim_loop``: how the ``sim`` link runs (:data:`SIM_LOOP_CHOICES`; None: :func:`resolve_sim_loop`; the
     report's ``sim_loop``; ``udp`` is always lock-step). ``detector_threads``: ONNX Runtime intra-op
     threads of a YOLO detector (None: its default, one per core; ``flyanchor eval`` workers pin it to 1).
     The report's ``versions`` (:func:`~flyanchor.mission.versions.collect_versions`) says what it ran with.
@@ -183,7 +194,7 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     is its text and ``faults`` says what was injected when (both None without faults).
     """
     check_link(link)
-    check_sim_loop(sim_loop)
+    sim_loop = resolve_sim_loop(sim_loop, profile)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if detector_threads is not None and (isinstance(detector_threads, bool) or not isinstance(detector_threads, int)

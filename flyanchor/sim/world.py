@@ -41,7 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from flyanchor.frames import invert_transform, make_transform  # noqa: E402
-from flyanchor.sensors import CameraIntrinsics, RgbdFrame  # noqa: E402
+from flyanchor.sensors import RgbdFrame  # noqa: E402
 from flyanchor.sim.camera import D455Camera, RawRgbd  # noqa: E402
 from flyanchor.sim.mjcf import (  # noqa: E402
     T_world_body,
@@ -56,6 +56,7 @@ from flyanchor.sim.scenario import Scenario, T265Spec, load_scenario  # noqa: E4
 from flyanchor.sim.tello import TelloDrone, TelloParams  # noqa: E402
 from flyanchor.sim.winch import Winch, WinchParams  # noqa: E402
 from flyanchor.sim.wire import Box, Capsule, Plane, Primitive, Wire, WireParams  # noqa: E402
+from flyanchor.sim.wire_draw import draw_wires  # noqa: E402
 
 
 class SimulationDiverged(RuntimeError):
@@ -85,6 +86,7 @@ class SimWorldConfig(BaseModel):
     initial_slack_m: float = Field(0.3, ge=0.0, description="wire paid out beyond the exit→anchor distance at start [m]")
     render_wires: bool = Field(True, description="draw the wires into the D455 images (thin capsules)")
     wire_render_radius_m: float = Field(0.002, gt=0.0, description="radius the wires are drawn with [m]")
+    wire_render_merge_m: float = Field(1.0e-4, ge=0.0, le=0.005, description="nodes within this distance of a chord of their wire are drawn as one capsule along it [m] (flyanchor.sim.wire_draw; 0: one capsule per segment): a capsule costs its tessellation whatever its length, and 0.1 mm is 0.04 px of the D455 at 1 m")
 
 
 @dataclass(frozen=True)
@@ -495,8 +497,8 @@ class SimWorld:
         cam = self.camera if camera is None else camera
         hook = cam.scene_hook
         if self.config.render_wires:
-            r, K = self.config.wire_render_radius_m, cam.intrinsics
-            cam.scene_hook = lambda scene: draw_wires(scene, wire_nodes_world, r, K)
+            r, K, merge = self.config.wire_render_radius_m, cam.intrinsics, self.config.wire_render_merge_m
+            cam.scene_hook = lambda scene: draw_wires(scene, wire_nodes_world, r, K, merge)
         try:
             return cam.render_raw(data)
         finally:
@@ -606,7 +608,8 @@ class SimWorld:
     # -------------------------------------------------------------------------------- rendering
     def _draw_wires(self, scene: mujoco.MjvScene) -> None:
         """Draw the wires as they are now into ``scene`` (:func:`draw_wires`)."""
-        draw_wires(scene, [w.nodes_world for w in self.wires], self.config.wire_render_radius_m, self.camera.intrinsics)
+        draw_wires(scene, [w.nodes_world for w in self.wires], self.config.wire_render_radius_m, self.camera.intrinsics,
+                   self.config.wire_render_merge_m)
 
 
 def t265_reading(T_world_cubix_true: NDArray[np.float64], drift_m: NDArray[np.float64], yaw_drift_rad: float,
@@ -619,50 +622,3 @@ def t265_reading(T_world_cubix_true: NDArray[np.float64], drift_m: NDArray[np.fl
     R = noise * Rotation.from_rotvec([0.0, 0.0, yaw_drift_rad]) * Rotation.from_matrix(T[:3, :3])
     p = T[:3, 3] + drift_m + rng.normal(0.0, spec.position_sigma_m, 3)
     return make_transform(R, p)
-
-
-def draw_wires(scene: mujoco.MjvScene, nodes_world: list[NDArray[np.float64]], radius_m: float,
-               intrinsics: CameraIntrinsics) -> None:
-    """Add each wire polyline of ``nodes_world`` ((N_i, 3) [m; world] each) to ``scene`` as thin capsules of
-    ``radius_m`` [m], every segment that can be in the view of the scene's camera (``intrinsics``: its
-    image).
-
-    A segment whose bounding sphere lies wholly outside the view frustum (behind the near plane or
-    beyond a side plane, with a 5 % wider field of view) cannot cover a pixel and is not drawn, so
-    the image is the same as with every segment drawn."""
-    segs = [(x[:-1], x[1:]) for x in nodes_world if len(x) > 1]
-    if not segs:
-        return
-    p0 = np.concatenate([a for a, _ in segs])
-    p1 = np.concatenate([b for _, b in segs])
-    visible = _segments_in_view(p0, p1, radius_m, scene.camera[0], intrinsics)
-    rgba = np.array([0.85, 0.85, 0.8, 1.0], dtype=np.float32)
-    zero3, zero9 = np.zeros(3), np.zeros(9)
-    for k in np.flatnonzero(visible):
-        if scene.ngeom >= scene.maxgeom:
-            return
-        g = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, zero3, zero3, zero9, rgba)
-        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius_m, p0[k], p1[k])
-        scene.ngeom += 1
-
-
-def _segments_in_view(p0_world: NDArray[np.float64], p1_world: NDArray[np.float64], radius_m: float,
-                      gl_camera: mujoco.MjvGLCamera, intrinsics: CameraIntrinsics, fov_margin: float = 1.05) -> NDArray[np.bool_]:
-    """Which capsules ``p0_world`` → ``p1_world`` (M, 3) [m; world] of ``radius_m`` [m] may cover a pixel
-    of the camera (``gl_camera``: the scene's GL camera after ``mjv_updateScene``; ``intrinsics``: the
-    image's pinhole model): (M,) bool, False only when the bounding sphere lies wholly behind the near
-    plane or outside a side plane of the frustum widened by ``fov_margin`` [-]."""
-    pos = np.asarray(gl_camera.pos, dtype=np.float64)
-    fwd = np.asarray(gl_camera.forward, dtype=np.float64)
-    up = np.asarray(gl_camera.up, dtype=np.float64)
-    right = np.cross(fwd, up)
-    c = 0.5 * (p0_world + p1_world) - pos
-    rad = 0.5 * np.linalg.norm(p1_world - p0_world, axis=1) + radius_m + 1e-3
-    x, y, z = c @ right, c @ up, c @ fwd
-    K = intrinsics
-    tx = fov_margin * max(K.cx, K.width - K.cx) / K.fx
-    ty = fov_margin * max(K.cy, K.height - K.cy) / K.fy
-    nx, ny = math.hypot(1.0, tx), math.hypot(1.0, ty)
-    near = float(gl_camera.frustum_near)
-    return ((z > near - rad) & ((np.abs(x) - tx * z) / nx < rad) & ((np.abs(y) - ty * z) / ny < rad))
