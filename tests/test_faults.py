@@ -74,7 +74,8 @@ def test_fault_specs_parse_and_bad_ones_name_the_item() -> None:
 
 
 @pytest.mark.parametrize("args", [["--faults", "frame_drop=1.5"], ["--faults", "vo_freeze=5@10"],
-                                  ["--faults", "frame_drop=0.1", "--hardware", "config/hardware.example.yaml"]])
+                                  ["--faults", "frame_drop=0.1", "--hardware", "config/hardware.example.yaml"],
+                                  ["--faults", "udp_loss=0.2"]])
 def test_bad_faults_on_the_command_line_give_one_line_and_exit_2(args: list[str], tmp_path) -> None:
     cmd = [sys.executable, "-c", "import sys; from flyanchor.cli import main; sys.exit(main())", "run", "cliff",
            "--detector", "oracle", "--no-record", "--no-figures", "--out", str(tmp_path), *args]

@@ -80,6 +80,7 @@ def _checked_options(args: argparse.Namespace, console: Console) -> Any:
             from flyanchor.sim.scenario import load_scenario
 
             args.faults = parse_faults(args.faults)
+            args.faults.check_link(args.link)
             scene = getattr(args, "scene", None)
             if scene is not None:
                 args.faults.check_anchors(len(load_scenario(scene, args.seed).drones.pads))

@@ -99,7 +99,9 @@ def cmd_eval(args: argparse.Namespace, console: Console) -> int:
         if args.faults is not None:
             from flyanchor.sim.faults import parse_faults
 
-            fault_text = parse_faults(args.faults).text() or None
+            fault_spec = parse_faults(args.faults)
+            fault_spec.check_link(args.link)
+            fault_text = fault_spec.text() or None
         runs_dir = Path(args.runs_dir) if args.runs_dir else None
         versions = collect_versions()
         template = RunSpec(scene="", scene_name="", seed=0, detector=args.detector, link=args.link,

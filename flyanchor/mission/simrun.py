@@ -209,6 +209,8 @@ def run_simulated_mission(scene: str | Path, seed: int, *, detector: DetectorSpe
     fault_spec = parse_faults(faults) if isinstance(faults, str) else faults
     if fault_spec is not None and not isinstance(fault_spec, FaultSpec):
         raise ValueError(f"faults must be a FaultSpec, its text or None, got {faults!r}")
+    if fault_spec is not None:
+        fault_spec.check_link(link)  # the UDP link faults need the emulators' links (udp_rig)
 
     from flyanchor.config import load_stack_config
     from flyanchor.mission.figures import write_figures

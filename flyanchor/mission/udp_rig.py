@@ -28,7 +28,18 @@ Here it runs in a worker thread while the calling thread keeps stepping the worl
 drones keep their last rc meanwhile, which the link replaces by hover after ``rc_hold_s`` of *wall*
 time, as on hardware. The ``on_wait`` callbacks run after every chunk stepped meanwhile.
 
-A synchronisation that times out is counted in :attr:`UdpSimRig.sync_timeouts` and the run goes on.
+Impaired links (``--faults udp_loss=…,udp_latency_ms=…,udp_reorder=…``, :meth:`UdpSimRig.impair_links`):
+each emulator passes the datagrams it receives and sends through a
+:class:`~flyanchor.sim.tello_sdk.LinkImpairment` timed on the simulated clock, and the synchronisation
+waits only for what the link can deliver: an rc counts as in force once a copy of it reached the
+emulator and was not lost (it is then queued for its latency; a lost copy is followed by the next one of
+the rc stream), an ``emergency`` once a copy reached the emulator, and after each chunk the rig waits
+until every emulator has generated the state packets due by now, put on the wire every datagram due by
+now (lost ones are never awaited, late ones only once due) and its link has received the latest state
+packet put on the wire.
+
+A synchronisation that times out is counted in :attr:`UdpSimRig.sync_timeouts` and the run goes on;
+:attr:`UdpSimRig.sync_waits` counts those that found something pending.
 A udp run is **not bit-deterministic**: when a packet is handled relative to the stepping, the
 emulators' noise draws (made in their server threads) and wall-clock rc hold all depend on thread
 scheduling. Use ``link="sim"`` for reproducible runs.
@@ -49,13 +60,13 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from flyanchor.hardware.protocols import check_rc
 from flyanchor.hardware.tello import ManoeuvreGate, TelloLink, ensure_djitellopy_client
 from flyanchor.mission.sim_rig import SimRig
-from flyanchor.sim.tello_sdk import TelloSdkServer
+from flyanchor.sim.tello_sdk import LinkImpairment, TelloSdkServer, sum_impairment_counts
 from flyanchor.sim.world import SimWorld
 from flyanchor.validate import check_positive
 
@@ -117,6 +128,8 @@ class EmulatedTelloLink(TelloLink):
         self.last_rc_wall_s = 0.0
         #: True after :meth:`emergency` until the next take-off.
         self.emergency_sent = False
+        #: :meth:`emergency` calls so far (each sends at least one ``emergency`` datagram).
+        self.emergencies_sent = 0
         self.rc_streaming = True
         #: True between a successful :meth:`connect` and :meth:`close` (its state packets are awaited).
         self.receiving = False
@@ -148,6 +161,7 @@ class EmulatedTelloLink(TelloLink):
 
     def emergency(self) -> None:
         super().emergency()
+        self.emergencies_sent += 1
         self.emergency_sent = True
 
     def send_rc(self, a: int, b: int, c: int, d: int) -> None:
@@ -190,6 +204,10 @@ class UdpSimRig(SimRig):
         self._chunk_steps = max(1, int(round(self.sync_step_s / world.dt)))
         #: Synchronisations that gave up after ``sync_timeout_s`` (the run went on).
         self.sync_timeouts = 0
+        #: Synchronisations that found something pending and waited (the time-outs among them).
+        self.sync_waits = 0
+        #: (uplink, downlink) impairment of each drone's link, once :meth:`impair_links` set them.
+        self.impairments: list[tuple[LinkImpairment, LinkImpairment]] = []
         #: What :meth:`safe_stop` / :meth:`close` could not do (also logged).
         self.errors: list[str] = []
         self.servers: list[TelloSdkServer] = []
@@ -219,6 +237,25 @@ class UdpSimRig(SimRig):
             self.close()
             raise
 
+    # ------------------------------------------------------------------ link impairment
+    def impair_links(self, impairments: Sequence[tuple[LinkImpairment, LinkImpairment]]) -> None:
+        """From now on, drone ``i``'s emulator passes the datagrams it receives through
+        ``impairments[i][0]`` and those it sends through ``impairments[i][1]`` (timed on the simulated
+        clock), and the synchronisation waits only for what they deliver (see the module docstring).
+        ValueError unless there is one pair per drone."""
+        pairs = [tuple(p) for p in impairments]
+        if len(pairs) != len(self.servers) or any(len(p) != 2 for p in pairs):
+            raise ValueError(f"impairments: expected one (uplink, downlink) pair per drone ({len(self.servers)}), "
+                             f"got {len(pairs)}")
+        for server, (up, down) in zip(self.servers, pairs):
+            server.impair(up, down)
+        self.impairments = [(up, down) for up, down in pairs]
+
+    def impairment_counts(self) -> dict[str, dict[str, int]]:
+        """``{"uplink": {datagrams, dropped, delayed, reordered}, "downlink": {...}}`` summed over the
+        links (all zero before :meth:`impair_links`)."""
+        return sum_impairment_counts(self.impairments)
+
     # ------------------------------------------------------------------ time
     def wait(self, dt_s: float) -> None:
         """Let ``dt_s`` [s] of simulated time pass (as many physics steps as :class:`SimRig`), the
@@ -238,36 +275,53 @@ class UdpSimRig(SimRig):
         self._sync_state()
 
     def _command_applied(self, i: int) -> bool:
-        link, drone = self.drones[i], self.world.drones[i]
+        link, drone, server = self.drones[i], self.world.drones[i], self.servers[i]
         mode = drone.mode
-        if link.emergency_sent:
-            return mode in _MOTORS_OFF
+        impaired = server.uplink is not None
+        if link.emergency_sent:  # impaired: a copy reached the emulator (it acts once its latency passed)
+            return mode in _MOTORS_OFF or (impaired and server.emergencies_received >= link.emergencies_sent)
         if not (link.is_flying and link.rc_streaming and link.last_rc is not None and mode == "flying"):
             return True  # no rc stream to wait for
-        have = drone.rc_setpoint
+        have = server.rc_received if impaired else drone.rc_setpoint  # impaired: queued for its latency
         if have == link.last_rc:
             return True
         # past the link's rc hold (wall time) it streams hover instead
         return have == (0, 0, 0, 0) and time.monotonic() - link.last_rc_wall_s > link.rc_hold_s - 0.05
 
     def _sync_commands(self) -> None:
-        deadline = time.monotonic() + self.sync_timeout_s
-        while not all(self._command_applied(i) for i in range(len(self.drones))):
-            if time.monotonic() > deadline:
-                self.sync_timeouts += 1
-                return
-            time.sleep(0.001)
+        self._sync(lambda: not all(self._command_applied(i) for i in range(len(self.drones))))
 
     def _state_due(self) -> bool:
-        for link in self.drones:
-            st = link.state() if link.receiving else None
-            if st is not None and self.world.t - st.t_s >= self.state_period_s + 1e-6:
-                return True
+        t = self.world.t
+        for link, server in zip(self.drones, self.servers):
+            if not link.receiving:
+                continue
+            st = link.state()
+            if server.downlink is None:
+                if st is not None and t - st.t_s >= self.state_period_s + 1e-6:
+                    return True
+                continue
+            # impaired: what the emulator must send by now and the link receive (lost packets never come)
+            if server.sdk_mode and server.next_state_s <= t:
+                return True  # a state packet to generate (then lost, queued or sent)
+            due = server.downlink.next_due()
+            if due is not None and due <= t:
+                return True  # a datagram due, not yet on the wire
+            sent = server.last_state_delivered_s
+            if sent is not None and (st is None or st.t_s < sent - 1e-9):
+                return True  # on the wire, not yet received
         return False
 
     def _sync_state(self) -> None:
+        self._sync(self._state_due)
+
+    def _sync(self, pending: Callable[[], bool]) -> None:
+        """Wait (wall time, ≤ ``sync_timeout_s``) while ``pending()``; counted in :attr:`sync_waits` / :attr:`sync_timeouts`."""
+        if not pending():
+            return
+        self.sync_waits += 1
         deadline = time.monotonic() + self.sync_timeout_s
-        while self._state_due():
+        while pending():
             if time.monotonic() > deadline:
                 self.sync_timeouts += 1
                 return

@@ -36,6 +36,13 @@ Sockets: the command socket sets ``SO_REUSEADDR`` so that it can share port 8889
 socket bound to the wildcard address, *if that client also set it*; Linux refuses the pair
 otherwise. DJITelloPy binds ``("", 8889)`` without it, hence :func:`prepare_djitellopy_loopback`.
 
+Link impairment: a server may be given a :class:`LinkImpairment` per direction (``uplink``: the
+datagrams it receives — commands, rc; ``downlink``: the datagrams it sends — replies, the state
+stream). Each datagram then passes through it: lost with probability ``loss``, delivered (handled, or
+put on the wire) ``latency_s`` ± ``jitter_s`` later on the server's ``clock``, or held back behind the
+next datagram of its direction with probability ``reorder``. Without one (the default) every datagram
+is handled and sent at once, as before. The client sees only what a lossy, late Wi-Fi link gives it.
+
 Threading: one daemon thread per server receives commands and sends state. It calls the drone's
 thread-safe methods (``rc``, ``takeoff``, ``land``, ``emergency``, ``keepalive``, ``state_fields``,
 ``mode``), which take the drone's lock; the physics thread steps the drone and MuJoCo. Replies that
@@ -46,15 +53,18 @@ joins it and closes the socket.
 
 from __future__ import annotations
 
+import heapq
 import ipaddress
 import math
 import select
 import socket
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
 
 _BOUND: set[tuple[str, int]] = set()
 _BOUND_LOCK = threading.Lock()
@@ -119,18 +129,156 @@ class _Pending:
     deadline: float
 
 
+@dataclass(order=True)
+class _Queued:
+    due_s: float
+    seq: int
+    payload: Any = field(compare=False)
+
+
+def _check_probability(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 <= float(value) < 1.0):
+        raise ValueError(f"{name} must be a probability in [0, 1), got {value!r}")
+    return float(value)
+
+
+def _check_delay(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{name} must be a finite delay >= 0 [s], got {value!r}")
+    return float(value)
+
+
+class LinkImpairment:
+    """One direction of an impaired UDP link: loss, latency with jitter and reordering of its datagrams.
+
+    :meth:`submit` takes a datagram sent at ``now_s`` [s; the owner's clock — the simulated time in a
+    :class:`~flyanchor.mission.udp_rig.UdpSimRig`] and either loses it (probability ``loss``) or queues
+    it for delivery at ``now_s + max(0, latency_s + U(−jitter_s, +jitter_s))``; :meth:`release_due`
+    delivers the queued datagrams that are due, in the order of their due times. Jitter alone keeps the
+    order (a datagram is never due before the one queued ahead of it, as behind a single radio queue), so
+    every delivery lies within ``[t + latency_s − jitter_s, t + latency_s + jitter_s]`` of its sending
+    ``t`` (never before ``t``). With probability ``reorder`` a datagram is *held back*: it is delivered
+    right after the next datagram of this direction (the out-of-order delivery), or ``max_hold_s`` [s]
+    after its own due time if none follows by then; while one is held, the next is never held.
+
+    ``rng``: the stream every draw comes from (one uniform per datagram for the loss when ``loss`` > 0,
+    one for the jitter when ``jitter_s`` > 0, one for the reordering when ``reorder`` > 0 and none is
+    held). Counts (:meth:`counts`): ``datagrams`` submitted, ``dropped``, ``delayed`` (delivered later
+    than sent: latency, FIFO wait or held back) and ``reordered`` (held back). Thread-safe: the owner's
+    thread submits and releases, others may read :meth:`next_due` and :meth:`counts`.
+    """
+
+    def __init__(self, loss: float = 0.0, latency_s: float = 0.0, jitter_s: float = 0.0, reorder: float = 0.0,
+                 rng: np.random.Generator | None = None, *, max_hold_s: float = 0.2) -> None:
+        self.loss = _check_probability("loss", loss)
+        self.latency_s = _check_delay("latency_s", latency_s)
+        self.jitter_s = _check_delay("jitter_s", jitter_s)
+        self.reorder = _check_probability("reorder", reorder)
+        self.max_hold_s = _check_delay("max_hold_s", max_hold_s)
+        if rng is None and (self.loss or self.jitter_s or self.reorder):
+            raise ValueError("rng is required when loss, jitter_s or reorder is on (the impairment's own stream)")
+        self.rng = rng
+        self.datagrams = 0
+        self.dropped = 0
+        self.delayed = 0
+        self.reordered = 0
+        self._queue: list[_Queued] = []
+        self._held: _Queued | None = None
+        self._last_due_s = -math.inf
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    @property
+    def passthrough(self) -> bool:
+        """True when it changes nothing (no loss, no delay, no reordering)."""
+        return not (self.loss or self.latency_s or self.jitter_s or self.reorder)
+
+    def submit(self, payload: Any, now_s: float) -> float | None:
+        """Queue ``payload`` sent at ``now_s`` [s]: its due time [s] (``inf`` while held back), or None when lost."""
+        with self._lock:
+            self.datagrams += 1
+            rng = self.rng
+            if self.loss and rng is not None and rng.random() < self.loss:
+                self.dropped += 1
+                return None
+            delay = self.latency_s
+            if self.jitter_s and rng is not None:
+                delay += float(rng.uniform(-self.jitter_s, self.jitter_s))
+            due = max(now_s + max(delay, 0.0), self._last_due_s)
+            held, self._held = self._held, None
+            if held is None and self.reorder and rng is not None and rng.random() < self.reorder:
+                self._held = self._item(due, payload)
+                self.reordered += 1
+                self.delayed += 1
+                return math.inf
+            self._last_due_s = due
+            heapq.heappush(self._queue, self._item(due, payload))
+            if due > now_s:
+                self.delayed += 1
+            if held is not None:  # the one held back goes right after this one
+                held.due_s = max(held.due_s, due)
+                held.seq = self._next_seq()
+                heapq.heappush(self._queue, held)
+            return due
+
+    def release_due(self, now_s: float, deliver: Callable[[Any], None]) -> int:
+        """Deliver (``deliver(payload)``, in due order) every datagram due by ``now_s`` [s]; how many.
+        A datagram leaves the queue only once delivered (:meth:`next_due` shows it until then)."""
+        n = 0
+        with self._lock:
+            if self._held is not None and self._held.due_s + self.max_hold_s <= now_s:  # nothing followed it
+                held, self._held = self._held, None
+                held.seq = self._next_seq()
+                heapq.heappush(self._queue, held)
+            while self._queue and self._queue[0].due_s <= now_s:
+                deliver(self._queue[0].payload)
+                heapq.heappop(self._queue)
+                n += 1
+        return n
+
+    def next_due(self) -> float | None:
+        """When [s] the next datagram is due (a held-back one: at the latest), or None when none waits."""
+        with self._lock:
+            due = self._queue[0].due_s if self._queue else None
+            if self._held is not None:
+                hold = self._held.due_s + self.max_hold_s
+                due = hold if due is None else min(due, hold)
+            return due
+
+    @property
+    def pending(self) -> int:
+        """Datagrams queued or held back, not yet delivered."""
+        with self._lock:
+            return len(self._queue) + (self._held is not None)
+
+    def counts(self) -> dict[str, int]:
+        """``{datagrams, dropped, delayed, reordered}`` so far."""
+        with self._lock:
+            return {"datagrams": self.datagrams, "dropped": self.dropped, "delayed": self.delayed,
+                    "reordered": self.reordered}
+
+    def _item(self, due_s: float, payload: Any) -> _Queued:
+        return _Queued(due_s, self._next_seq(), payload)
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+
 class TelloSdkServer:
     """Serve ``drone`` as a Tello EDU at ``host:command_port`` on loopback (see the module docstring).
 
     ``clock`` (wall time [s], default :func:`time.monotonic`) paces the state stream and bounds the
-    wait for a manoeuvre's reply (``manoeuvre_timeout_s``, then ``error``). The server starts on
-    construction; use it as a context manager or call :meth:`close`.
+    wait for a manoeuvre's reply (``manoeuvre_timeout_s``, then ``error``). ``uplink`` / ``downlink``:
+    the :class:`LinkImpairment` of the datagrams received / sent (None: none; see also :meth:`impair`),
+    timed on ``clock``. The server starts on construction; use it as a context manager or call :meth:`close`.
     """
 
     def __init__(self, drone: TelloLike, host: str = "127.0.0.2", command_port: int = 8889,
                  state_port: int = 8890, state_rate_hz: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, *, manoeuvre_timeout_s: float = 30.0,
-                 reply_to_emergency: bool = False, serial_number: str | None = None) -> None:
+                 reply_to_emergency: bool = False, serial_number: str | None = None,
+                 uplink: LinkImpairment | None = None, downlink: LinkImpairment | None = None) -> None:
         for name, port in (("command_port", command_port), ("state_port", state_port)):
             if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
                 raise ValueError(f"{name} must be an integer port in 1..65535, got {port!r}")
@@ -150,7 +298,16 @@ class TelloSdkServer:
         self.client_host: str | None = None
         self.speed_cmps = 100.0
         self.log: list[tuple[str, str]] = []  # (command, reply or '' for none); bounded below
-        self.state_packets_sent = 0
+        self.state_packets_sent = 0  # generated (then lost, queued or put on the wire by the downlink)
+        #: [s; clock] when the latest state packet was put on the wire (after the downlink's delay), None before
+        self.last_state_delivered_s: float | None = None
+        #: the latest well-formed rc values received and not lost on the uplink (queued or applied), None before
+        self.rc_received: tuple[int, int, int, int] | None = None
+        #: ``emergency`` datagrams that reached the server (lost on the uplink ones included)
+        self.emergencies_received = 0
+        self.uplink: LinkImpairment | None = None
+        self.downlink: LinkImpairment | None = None
+        self.impair(uplink, downlink)
         self._pending: list[_Pending] = []
         self._next_state = 0.0
         self._stop = threading.Event()
@@ -197,13 +354,32 @@ class TelloSdkServer:
         """True while the server thread runs."""
         return self._thread.is_alive()
 
+    def impair(self, uplink: LinkImpairment | None, downlink: LinkImpairment | None) -> None:
+        """From now on, pass the received datagrams through ``uplink`` and the sent ones through
+        ``downlink`` (None: that direction unimpaired). TypeError unless each is a LinkImpairment or None."""
+        for name, imp in (("uplink", uplink), ("downlink", downlink)):
+            if imp is not None and not isinstance(imp, LinkImpairment):
+                raise TypeError(f"{name} must be a LinkImpairment or None, got {imp!r}")
+        self.downlink = downlink
+        self.uplink = uplink
+
+    @property
+    def next_state_s(self) -> float:
+        """[s; clock] when the next state packet is sent (meaningful in SDK mode)."""
+        return self._next_state
+
     # ------------------------------------------------------------------ loop
     def _serve(self) -> None:
         while not self._stop.is_set():
             now = self.clock()
             wait = 0.02
             if self.sdk_mode:
-                wait = max(0.0, min(wait, self._next_state - now))
+                wait = min(wait, self._next_state - now)
+            for imp in (self.uplink, self.downlink):
+                due = imp.next_due() if imp is not None else None
+                if due is not None:  # wake for the next datagram due
+                    wait = min(wait, due - now)
+            wait = max(0.0, wait)
             try:
                 readable, _, _ = select.select([self._sock], [], [], wait)
             except (OSError, ValueError):
@@ -215,16 +391,53 @@ class TelloSdkServer:
                     if self._stop.is_set():
                         break
                     continue
-                self._handle(data, address)
+                self._receive(data, address)
+            self._flush()
             self._poll_pending()
             if self.sdk_mode and self.clock() >= self._next_state:
                 self._send_state()
 
-    def _send(self, text: str, address: tuple[str, int]) -> None:
+    def _receive(self, data: bytes, address: tuple[str, int]) -> None:
+        """A datagram from the socket: handled at once, or through the uplink impairment."""
+        rc = _rc_values(data)
+        if data.strip() == b"emergency":
+            self.emergencies_received += 1
+        uplink = self.uplink
+        if uplink is None:
+            if rc is not None:
+                self.rc_received = rc
+            self._handle(data, address)
+            return
+        if uplink.submit((data, address), self.clock()) is not None and rc is not None:
+            self.rc_received = rc
+        uplink.release_due(self.clock(), self._deliver_received)
+
+    def _deliver_received(self, item: tuple[bytes, tuple[str, int]]) -> None:
+        self._handle(*item)
+
+    def _flush(self) -> None:
+        """Handle and send every impaired datagram due by now."""
+        for imp, deliver in ((self.uplink, self._deliver_received), (self.downlink, self._put_on_wire)):
+            if imp is not None:
+                imp.release_due(self.clock(), deliver)
+
+    def _send(self, text: str, address: tuple[str, int], *, state: bool = False) -> None:
+        downlink = self.downlink
+        if downlink is None:
+            self._put_on_wire((text.encode("ascii"), address, state))
+            return
+        downlink.submit((text.encode("ascii"), address, state), self.clock())
+        downlink.release_due(self.clock(), self._put_on_wire)
+
+    def _put_on_wire(self, item: tuple[bytes, tuple[str, int], bool]) -> None:
+        data, address, state = item
+        t = float(self.clock())  # before sending: the receiver's clock reads at least this on arrival
         try:
-            self._sock.sendto(text.encode("ascii"), address)
+            self._sock.sendto(data, address)
         except OSError:
             pass
+        if state:
+            self.last_state_delivered_s = t
 
     def _reply(self, command: str, text: str, address: tuple[str, int]) -> None:
         self._record(command, text)
@@ -238,7 +451,7 @@ class TelloSdkServer:
     def _send_state(self) -> None:
         if self.client_host is None:
             return
-        self._send(format_state(self.drone.state_fields()), (self.client_host, self.state_port))
+        self._send(format_state(self.drone.state_fields()), (self.client_host, self.state_port), state=True)
         self.state_packets_sent += 1
         now = self.clock()
         self._next_state = max(self._next_state + self.state_period_s, now)
@@ -379,6 +592,32 @@ class TelloSdkServer:
         if cmd == "acceleration?":
             return f"agx:{float(s['agx']):.2f};agy:{float(s['agy']):.2f};agz:{float(s['agz']):.2f};"
         return None
+
+
+def sum_impairment_counts(impairments: Sequence[tuple[LinkImpairment, LinkImpairment]]) -> dict[str, dict[str, int]]:
+    """``{"uplink": {datagrams, dropped, delayed, reordered}, "downlink": {...}}`` summed over the
+    (uplink, downlink) pairs of ``impairments``."""
+    keys = ("datagrams", "dropped", "delayed", "reordered")
+    total = {d: dict.fromkeys(keys, 0) for d in ("uplink", "downlink")}
+    for pair in impairments:
+        for direction, imp in zip(("uplink", "downlink"), pair):
+            for k, v in imp.counts().items():
+                total[direction][k] += v
+    return total
+
+
+def _rc_values(data: bytes) -> tuple[int, int, int, int] | None:
+    """The values of a well-formed ``rc a b c d`` datagram (-100..100 each), else None."""
+    words = data.split()
+    if len(words) != 5 or words[0] != b"rc":
+        return None
+    try:
+        values = tuple(int(w) for w in words[1:])
+    except ValueError:
+        return None
+    if any(not -100 <= v <= 100 for v in values):
+        return None
+    return values  # type: ignore[return-value]
 
 
 def prepare_djitellopy_loopback() -> None:
