@@ -294,19 +294,21 @@ def stack_frame_benchmark(scenario: str = "four_frames", seed: int = 0, repeats:
     return out
 
 
-def mission_benchmark(scenario: str = "cliff", seed: int = 0, sim_loop: str = "lockstep") -> dict[str, float]:
+def mission_benchmark(scenario: str = "cliff", seed: int = 0, sim_loop: str | None = None) -> dict[str, float | str]:
     """A whole simulated mission with its defaults (the shipped YOLO, no outputs) in ``sim_loop``
-    (:data:`flyanchor.mission.simrun.SIM_LOOP_CHOICES`): ``mission_wall_per_sim_s`` wall seconds per
-    simulated second, ``mission_sim_time_s`` [s] and ``mission_success`` (1 or 0); in the lock-step
-    loop also ``mission_ms_per_sim_s_<part>``, the whole mission's wall milliseconds per simulated
-    second in each part of :data:`flyanchor.mission.profiling.PROFILE_PARTS` and ``stack`` (the rest:
-    the detector, recognition, control, the loop; ``flyanchor run --profile``)."""
-    from flyanchor.mission.simrun import run_simulated_mission
+    (:data:`flyanchor.mission.simrun.SIM_LOOP_CHOICES`; None: the default loop): ``mission_wall_per_sim_s``
+    wall seconds per simulated second, ``mission_sim_time_s`` [s], ``mission_success`` (1 or 0) and
+    ``mission_sim_loop``; in the lock-step loop also ``mission_ms_per_sim_s_<part>``, the whole mission's
+    wall milliseconds per simulated second in each part of :data:`flyanchor.mission.profiling.PROFILE_PARTS`
+    and ``stack`` (the rest: the detector, recognition, control, the loop; ``flyanchor run --profile``)."""
+    from flyanchor.mission.simrun import resolve_sim_loop, run_simulated_mission
 
+    sim_loop = resolve_sim_loop(sim_loop)
     profile = sim_loop == "lockstep"
     report = run_simulated_mission(scenario, seed, figures=False, sim_loop=sim_loop, profile=profile)
     out = {"mission_wall_per_sim_s": report["wall_time_s"] / report["sim_time_s"],
-           "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"]))}
+           "mission_sim_time_s": float(report["sim_time_s"]), "mission_success": float(bool(report["success"])),
+           "mission_sim_loop": sim_loop}
     if profile:
         total = report["profile"]["total"]
         out.update({f"mission_{k}": float(v) for k, v in total.items() if k.startswith("ms_per_sim_s_")})
