@@ -72,9 +72,33 @@ def test_the_physics_beside_the_stack_gives_the_same_run_bit_for_bit(runs: dict,
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=key)
 
 
+def test_commands_act_one_period_late_while_a_drone_flies_and_at_once_otherwise() -> None:
+    """While no drone's motors run, a command given at snapshot time s acts at s (the physics waits for
+    the stack); from a snapshot with a drone in the air it acts at s + one period (the physics ran ahead)."""
+    world = SimWorld("cliff", seed=0)
+    rig = PipelinedSimRig(world, PERIOD_S, parallel=True)
+    acted: list[float] = []
+    try:
+        rig.set_helipads(True)
+        rig.wait(0.5)
+        assert not rig.runs_ahead
+        s = rig.time_s
+        rig.command(lambda: acted.append(world.t))
+        rig.drones[0].takeoff()
+        rig.wait(PERIOD_S)
+        assert acted == [pytest.approx(s, abs=1e-12)] and rig.drones[0].is_flying and rig.runs_ahead
+        s = rig.time_s
+        rig.command(lambda: acted.append(world.t))
+        rig.wait(PERIOD_S)
+        assert acted[1] == pytest.approx(s + rig.lookahead_steps * world.dt, abs=1e-12)
+    finally:
+        rig.close()
+        world.close()
+
+
 def test_commands_act_one_control_period_after_the_readings() -> None:
-    """A take-off given at snapshot time s is queued (the readings still say landed) and takes effect at
-    s + one period, where the next snapshot sees it; the physics then runs one period ahead."""
+    """A take-off given at snapshot time s is queued (the readings still say landed) and takes effect
+    when the next wait starts, where the next snapshot sees it; the physics then runs one period ahead."""
     world = SimWorld("cliff", seed=0)
     rig = PipelinedSimRig(world, PERIOD_S, parallel=True)
     try:

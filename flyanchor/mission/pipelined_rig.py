@@ -10,14 +10,24 @@ frame, recognition, the EKFs, the PIDs), the physics can already integrate t →
 commands it issued before t, on another thread (MuJoCo, the compiled wire and flight-controller
 kernels, the renderer and ONNX Runtime run outside Python's GIL for most of their time).
 
-Per :meth:`PipelinedSimRig.wait` of n ≥ one period of physics steps, from snapshot time s:
+That latency is the loop through the camera and the drones' link (D455, detector, Wi-Fi). CubiX's
+own loop — winch tensions in, winch speeds out, on its computer's bus — has none to speak of, and
+while no drone flies and the D455 is not read it is the only loop (the tension phases, the drive,
+paying out), with little work for the stack. So the physics runs a period ahead only from a snapshot
+at which a drone's motors run (taking off, flying or landing) or the stack reads the D455 frames
+(it read the last one due); from any other snapshot the stack's commands act at its instant and the
+physics waits for them, as in :class:`~flyanchor.mission.sim_rig.SimRig`.
 
-1. the physics reaches s + period (joining the thread that integrates it);
+Per :meth:`PipelinedSimRig.wait` of n ≥ one period of physics steps, from snapshot time s (a = one
+period when the physics ran ahead of s, else 0):
+
+1. the physics reaches s + a (joining the thread that integrates it);
 2. the commands the stack gave at s take effect, in the order given;
 3. the physics runs on to s + n;
 4. a :class:`~flyanchor.sim.snapshot.WorldSnapshot` of s + n is taken (every reading of the stack
    until the next wait comes from it) and the ``on_wait`` callbacks run (truth recorders);
-5. the integration of s + n → s + n + period starts (on the thread, or at once with ``parallel`` False);
+5. when a drone's motors run at s + n or the stack reads the D455, the integration of
+   s + n → s + n + period starts (on the thread, or at once with ``parallel`` False);
    when ``parallel``, the stack read the last D455 frame that was due and a frame will be due at
    s + n + period, that thread then copies the state it reached and a third thread renders that
    frame's image and depth from the copy (:meth:`SimWorld.render_camera_raw`, with a GL context of
@@ -60,6 +70,8 @@ _RenderedAhead = tuple[RawRgbd, tuple[NDArray[np.float64], ...]]
 
 #: Flight modes in which :attr:`SnapshotDroneLink.is_flying`.
 _FLYING = ("taking_off", "flying")
+#: Drone modes with the motors running: from a snapshot with one, the physics runs a period ahead.
+_MOTORS_ON = ("taking_off", "flying", "landing")
 
 
 class PipelinedSimRig:
@@ -86,8 +98,11 @@ class PipelinedSimRig:
         self._pending: list[Callable[[], None]] = []
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="flyanchor-physics") if self.parallel else None
         self._ahead: Future[Future[_RenderedAhead] | None] | None = None
-        self._world_ahead = False  # the world is at snapshot time + lookahead (the integration has been joined)
         self.snapshot = WorldSnapshot(world, self._mirror, self._rng_t265)
+        #: Whether the physics runs one period ahead of the current snapshot (a drone's motors run at it,
+        #: or the stack reads the D455).
+        self.runs_ahead = any(d.mode in _MOTORS_ON for d in self.snapshot.drones)  # no frame read yet
+        self._world_ahead = not self.runs_ahead  # the world is where the next wait starts from (snapshot + a)
         self._renderer = (ThreadPoolExecutor(1, thread_name_prefix="flyanchor-render")
                           if self.parallel and self.render_ahead else None)
         self._twin: D455Camera | None = None  # renders ahead, made and used on the render thread only
@@ -115,11 +130,17 @@ class PipelinedSimRig:
         return self.snapshot.t_s
 
     def command(self, action: Callable[[], None]) -> None:
-        """Queue ``action`` (a command to the world) to take effect one period after the current snapshot."""
+        """Queue ``action`` (a command to the world) to take effect one period after the current snapshot
+        while the physics runs ahead (:attr:`runs_ahead`), else at the snapshot's instant (at the next wait)."""
         self._pending.append(action)
 
+    def _loop_through_camera(self) -> bool:
+        """Whether a drone's motors run at the current snapshot or the stack read the last D455 frame due."""
+        return self._wants_frames or any(d.mode in _MOTORS_ON for d in self.snapshot.drones)
+
     def sync(self) -> None:
-        """Bring the world to the snapshot's instant + one period (join the integration); commands stay queued."""
+        """Bring the world to the snapshot's instant + one period when the physics runs ahead, else leave it
+        at the snapshot's instant (join the integration); commands stay queued."""
         ahead, self._ahead = self._ahead, None
         if self._world_ahead:
             return
@@ -145,12 +166,15 @@ class PipelinedSimRig:
         pending, self._pending = self._pending, []
         for action in pending:
             action()
-        self.world.advance_steps(n - self.lookahead_steps)
+        self.world.advance_steps(n - (self.lookahead_steps if self.runs_ahead else 0))
         self.snapshot = WorldSnapshot(self.world, self._mirror, self._rng_t265)
         self._rendered_ahead = rendered
-        self._world_ahead = False
         for callback in self.on_wait:
             callback()
+        self.runs_ahead = self._loop_through_camera()
+        self._world_ahead = not self.runs_ahead
+        if not self.runs_ahead:
+            return
         render_ahead = self._renderer is not None and self._wants_frames and self._frame_due_ahead()
         if self._executor is not None:
             self._ahead = self._executor.submit(self._advance, render_ahead)
@@ -215,7 +239,8 @@ class PipelinedSimRig:
         return self.world.finish_camera_frame(raw, snap.T_world_cubix_true, snap.T_world_cubix_t265)
 
     def close(self) -> None:
-        """Join the physics thread (the world then stands at the snapshot + one period); idempotent."""
+        """Join the physics thread (the world then stands at the snapshot + one period, or at the snapshot
+        when the physics did not run ahead); idempotent."""
         try:
             if self._ahead is not None:
                 self.sync()
