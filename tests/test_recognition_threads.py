@@ -40,13 +40,14 @@ def test_pooled_recogniser_is_bit_identical(frame: dict, cfg: RecognitionConfig)
 
 
 def test_split_k_d_tree_path_is_taken_and_identical(frame: dict) -> None:
-    """segment_boxes with an executor splits the tree work (enough voxels) and changes nothing."""
+    """The reference chain of segment_boxes with an executor splits the tree work (enough voxels) and
+    changes nothing."""
     cfg = RecognitionConfig()
     K, T, depth = frame["intrinsics"], frame["T_world_camera"], frame["depth_m"]
     boxes = [np.asarray(d.box_xyxy) for d in frame["targets"] + frame["anchors"]]
     kw = dict(shrink_ratios=[0.9] * len(boxes), voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
               min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
-              min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m)
+              min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, compiled=False)
     ref = segment_boxes(depth, K, boxes, T, **kw)
     assert sum(s.n_voxels for s in ref) >= MIN_VOXELS_TO_SPLIT
     submitted: list[int] = []
@@ -58,8 +59,10 @@ def test_split_k_d_tree_path_is_taken_and_identical(frame: dict) -> None:
 
     with CountingPool(max_workers=1) as pool:
         got = segment_boxes(depth, K, boxes, T, executor=pool, **kw)
+        # The compiled chain does not split (its clustering is offloaded whole or run here): same segments.
+        compiled = segment_boxes(depth, K, boxes, T, executor=pool, **{**kw, "compiled": True})
     assert submitted, "the split path was not taken"
-    assert pickle.dumps(got) == pickle.dumps(ref)
+    assert pickle.dumps(got) == pickle.dumps(ref) == pickle.dumps(compiled)
 
 
 def test_recogniser_rejects_bad_threads() -> None:

@@ -1,12 +1,14 @@
 """Recognition room: depth + detection boxes → target frames and flying-anchor positions [world].
 
-Pure numpy / scipy cores (no I/O, no global state):
+numpy / scipy cores with numba kernels for the per-box chain (no I/O, no global state):
 
 * :class:`CameraIntrinsics` — re-exported from :mod:`flyanchor.sensors`.
 * :mod:`.detection` — :class:`Detection`, :class:`Detector` protocol.
 * :mod:`.cloud` — depth / box → points.
 * :mod:`.clustering` — voxel downsampling, Euclidean clustering, nearest cluster.
 * :mod:`.segment` — the shared per-box chain (all boxes of a call batched).
+* :mod:`.kernels` — numba kernels of the chain and of the target-frame steps (identical results to
+  their numpy references, selected with ``compiled=False``).
 * :mod:`.target_frame` — bar target frame (:class:`TargetObservation`, :class:`Rejected`).
 * :mod:`.anchor_observation` — flying-anchor position (:class:`AnchorObservation`).
 * :mod:`.pipeline` — :class:`RecognitionConfig`, :func:`recognise_targets`, :func:`recognise_anchors`,

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flyanchor.recognition.kernels import column_means
 from flyanchor.recognition.target_frame import Rejected
 from flyanchor.validate import check_int_at_least, check_points, check_positive, check_vector
 
@@ -45,12 +46,14 @@ def estimate_anchor_position(
 
 
 def _estimate_anchor_position(pts: NDArray[np.float64], cam: NDArray[np.float64], label: str, n_min: int,
-                              offset: float) -> AnchorObservation | Rejected:
-    """Unchecked core of :func:`estimate_anchor_position` (finite (N, 3) float64 points)."""
+                              offset: float, compiled: bool = True) -> AnchorObservation | Rejected:
+    """Unchecked core of :func:`estimate_anchor_position` (finite (N, 3) float64 points). ``compiled``: the
+    centroid by :func:`.kernels.column_means` (the same sums as ``pts.mean(axis=0)``), else by numpy."""
     n = pts.shape[0]
     if n < n_min:
         return Rejected(f"too few points: {n} < min_points={n_min}", label, n)
-    centroid = pts.mean(axis=0)
+    # numba's arrays carry their own float64 dtype instance: the view gives numpy's, as the reference's.
+    centroid = column_means(pts).view(np.float64) if compiled else pts.mean(axis=0)
     p = centroid
     if offset > 0.0:
         ray = centroid - cam

@@ -3,6 +3,8 @@
 Only the pixels inside the (shrunk) box are read, by slicing, so the cost scales with the box area.
 Invalid depth pixels (0, NaN, ±inf, outside ``[min_range_m, max_range_m]``) are dropped. The range
 limits apply to the z-depth (distance along the optical axis), which is what the D455 reports.
+:func:`backproject_window` is the reference of the compiled :func:`.kernels.backproject_windows`,
+which the recogniser's chain uses for all the windows of a frame at once.
 """
 
 from __future__ import annotations

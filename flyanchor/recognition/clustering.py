@@ -9,6 +9,9 @@
 * :func:`nearest_cluster` picks the cluster whose **centroid** is closest to a reference point (the
   camera). The centroid, not the nearest point, is used so that a single noisy point (flying pixel)
   of a background cluster cannot make it win.
+
+The recogniser's batched chain (:func:`.segment.segment_boxes`) runs compiled equivalents of these
+steps (:mod:`.kernels`); the functions here are their reference and give identical results.
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ a bar still wins over a wall that spans the box behind it); a box whose best cov
 
 from __future__ import annotations
 
+import itertools
 import math
 from concurrent.futures import Executor, ThreadPoolExecutor
 from typing import Any, Callable, Literal, Sequence
@@ -40,7 +41,8 @@ from scipy.spatial import cKDTree
 from flyanchor.recognition.anchor_observation import AnchorObservation, _estimate_anchor_position
 from flyanchor.recognition.cloud import backproject_window, check_depth_image
 from flyanchor.recognition.detection import Detection, check_box
-from flyanchor.recognition.segment import BoxSegment, start_segment_boxes
+from flyanchor.recognition.kernels import backproject_windows, count_within, projected_extent
+from flyanchor.recognition.segment import BoxSegment, kernel_depth_supported, start_segment_boxes
 from flyanchor.recognition.target_frame import UP_WORLD_UNIT, Rejected, TargetObservation, _estimate_target_frame
 from flyanchor.sensors import CameraIntrinsics
 from flyanchor.validate import check_positive, check_transform
@@ -134,13 +136,13 @@ def target_shrink(box_xyxy: Sequence[float], cfg: RecognitionConfig) -> tuple[fl
 def _start_segment(arr: NDArray, intrinsics: CameraIntrinsics, dets: list[Detection], T: NDArray[np.float64],
                    shrinks: list[float | tuple[float, float]], cfg: RecognitionConfig, scale: float | None,
                    executor: Executor | None = None, offload_whole: bool = False,
-                   split: bool = True, n_candidates: int = 1) -> Callable[[], list[BoxSegment]]:
+                   split: bool = True, n_candidates: int = 1, compiled: bool = True) -> Callable[[], list[BoxSegment]]:
     return start_segment_boxes(
         arr, intrinsics, [np.asarray(d.box_xyxy) for d in dets], T, shrink_ratios=shrinks,
         voxel_size_m=cfg.voxel_size_m, cluster_tolerance_m=cfg.cluster_tolerance_m,
         min_cluster_points=cfg.min_cluster_points, max_cluster_points=cfg.max_cluster_points,
         min_range_m=cfg.min_range_m, max_range_m=cfg.max_range_m, depth_scale=scale, nearest_mode=cfg.nearest_mode,
-        executor=executor, offload_whole=offload_whole, split=split, n_candidates=n_candidates,
+        executor=executor, offload_whole=offload_whole, split=split, n_candidates=n_candidates, compiled=compiled,
     )
 
 
@@ -154,35 +156,39 @@ def recognise_targets(
     labels: Sequence[str] | None = None,
     depth_scale: float | None = None,
     executor: Executor | None = None,
+    compiled: bool = True,
 ) -> list[TargetObservation | Rejected]:
     """Target frames [world] of bar / branch boxes. One result per box, in order.
 
     ``depth`` (H, W): float [m] or integer raw units × ``depth_scale`` [m per unit]. ``boxes``: a list of
     :class:`Detection` or an (M, 4) array of (x1, y1, x2, y2) [px; pixel-edge] with optional ``labels``.
     ``T_world_camera`` (4, 4): camera optical frame → world at the depth timestamp. ``executor``
-    (optional, caller-owned): lets :func:`.segment.segment_boxes` split its k-d tree work in two
-    threads (identical results); without it everything runs in the calling thread.
+    (optional, caller-owned): lets the numpy chain of :func:`.segment.segment_boxes` split its k-d tree
+    work in two threads (identical results); without it everything runs in the calling thread.
+    ``compiled`` (default): the numba kernels of :mod:`.kernels` for the cloud, clustering, coverage,
+    isolation and target-frame steps; False: their numpy / scipy references (identical results, slower).
     """
-    return _start_targets(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale, executor)()
+    return _start_targets(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale, executor,
+                          compiled=compiled)()
 
 
 def _start_targets(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
                    T_world_camera: ArrayLike, config: RecognitionConfig, labels: Sequence[str] | None,
                    depth_scale: float | None, executor: Executor | None, offload_whole: bool = False,
-                   split: bool = True) -> Callable[[], list[TargetObservation | Rejected]]:
+                   split: bool = True, compiled: bool = True) -> Callable[[], list[TargetObservation | Rejected]]:
     """:func:`recognise_targets` in two steps: validation, cloud and voxel grid now (k-d tree work handed to
     ``executor``), the rest in the returned ``finish()``."""
     arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
     dets = _as_detections(boxes, labels, "target")
     n_candidates = config.max_candidate_clusters if config.cluster_selection == "coverage" else 1
     finish_segments = _start_segment(arr, intrinsics, dets, T, [target_shrink(d.box_xyxy, config) for d in dets],
-                                     config, scale, executor, offload_whole, split, n_candidates)
-    return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config, arr, scale)
+                                     config, scale, executor, offload_whole, split, n_candidates, compiled)
+    return lambda: _finish_targets(finish_segments(), dets, intrinsics, T, config, arr, scale, compiled)
 
 
 def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsics: CameraIntrinsics,
                     T: NDArray[np.float64], config: RecognitionConfig, depth: NDArray | None = None,
-                    depth_scale: float | None = None) -> list[TargetObservation | Rejected]:
+                    depth_scale: float | None = None, compiled: bool = True) -> list[TargetObservation | Rejected]:
     out: list[TargetObservation | Rejected] = []
     margin = config.border_margin_px
     for det, seg in zip(dets, segments):
@@ -194,18 +200,19 @@ def _finish_targets(segments: list[BoxSegment], dets: list[Detection], intrinsic
         if seg.reason:
             out.append(Rejected(seg.reason, det.label, 0))
             continue
-        outside = _outside_bands(depth, depth_scale, det, seg.window, intrinsics, T, config)
+        outside = _outside_bands(depth, depth_scale, det, seg.window, intrinsics, T, config, compiled)
         if config.cluster_selection == "nearest":
-            ob = _plausible_frame(seg.points_world, det.label, intrinsics, T, config)
-            out.append(_check_isolated(ob, seg.points_world, outside, intrinsics, T, config))
+            z_mean = _mean_depth(seg.points_world, T)
+            ob = _plausible_frame(seg.points_world, det.label, intrinsics, T, config, z_mean, compiled)
+            out.append(_check_isolated(ob, seg.points_world, outside, intrinsics, T, config, compiled, z_mean))
         else:
-            out.append(_select_by_coverage(seg, det, intrinsics, T, config, outside))
+            out.append(_select_by_coverage(seg, det, intrinsics, T, config, outside, compiled))
     return out
 
 
 def _outside_bands(depth: NDArray | None, depth_scale: float | None, det: Detection, window: tuple[int, int, int, int],
                    intrinsics: CameraIntrinsics, T: NDArray[np.float64], config: RecognitionConfig,
-                   ) -> tuple[list[NDArray[np.float64]], int] | None:
+                   compiled: bool = True) -> tuple[list[NDArray[np.float64]], int] | None:
     """Points (N_k, 3) [m; world] of the valid depth pixels in each of the two bands just outside ``det``'s long
     sides, over the shrunk ``window``'s extent along them, and the bands' outer offset from the box [px]
     (see ``max_connected_outside_fraction``); None = no check."""
@@ -217,14 +224,26 @@ def _outside_bands(depth: NDArray | None, depth_scale: float | None, det: Detect
     gap = max(config.outside_band_gap_px, int(math.ceil(0.25 * min(x2 - x1, y2 - y1))))
     t = config.outside_band_px
     lo_edge, hi_edge, limit = (y1, y2, intrinsics.height) if wide else (x1, x2, intrinsics.width)
-    bands = []
+    windows = []
     for a, b in ((math.floor(lo_edge) - gap - t, math.floor(lo_edge) - gap), (math.ceil(hi_edge) + gap, math.ceil(hi_edge) + gap + t)):
         a, b = max(a, 0), min(b, limit)
         if b > a:
-            w = (u0, a, u1, b) if wide else (a, v0, b, v1)
-            pts = backproject_window(depth, intrinsics, w, depth_scale=depth_scale, min_range_m=config.min_range_m,
-                                     max_range_m=config.max_range_m)
-            bands.append(pts @ T[:3, :3].T + T[:3, 3])
+            windows.append((u0, a, u1, b) if wide else (a, v0, b, v1))
+    R, p_camera = T[:3, :3], T[:3, 3]
+    if compiled and windows and kernel_depth_supported(depth, depth_scale):
+        pts, counts = backproject_windows(
+            depth, np.array(windows, dtype=np.int64), float(intrinsics.cx), float(intrinsics.cy), float(intrinsics.fx),
+            float(intrinsics.fy), 1.0 if depth_scale is None else float(depth_scale), float(config.min_range_m),
+            float(config.max_range_m))
+        pts = pts.view(np.float64)  # numpy's own float64 dtype instance, as the reference's arrays
+        ends = np.cumsum(counts).tolist()
+        # One product per band, as below (the kernel only replaces the per-band back-projection).
+        return [pts[e - c:e] @ R.T + p_camera for c, e in zip(counts.tolist(), ends)], gap + t
+    bands = []
+    for w in windows:
+        pts = backproject_window(depth, intrinsics, w, depth_scale=depth_scale, min_range_m=config.min_range_m,
+                                 max_range_m=config.max_range_m)
+        bands.append(pts @ R.T + p_camera)
     return bands, gap + t
 
 
@@ -235,11 +254,19 @@ def connected_outside_fraction(points_world: NDArray[np.float64], outside_world:
 
 
 def connected_outside_fractions(points_world: NDArray[np.float64], outside_world: Sequence[NDArray[np.float64]],
-                                tol_m: float) -> list[float]:
-    """:func:`connected_outside_fraction` of each of several point sets (M_k, 3) [m], with one KD-tree of
-    ``points_world`` (N, 3) [m; same frame]."""
+                                tol_m: float, *, compiled: bool = True) -> list[float]:
+    """:func:`connected_outside_fraction` of each of several point sets (M_k, 3) [m] against ``points_world``
+    (N, 3) [m; same frame]: with :func:`.kernels.count_within` (``compiled``: ``points_world`` binned
+    into cells one tolerance wide) or its reference, one KD-tree of ``points_world`` (identical fractions)."""
     if points_world.shape[0] == 0 or not any(o.shape[0] for o in outside_world):
         return [0.0] * len(outside_world)
+    if compiled:
+        sizes = [o.shape[0] for o in outside_world]
+        queries = outside_world[0] if len(sizes) == 1 else np.concatenate(outside_world)
+        ok, hits = count_within(np.asarray(points_world, dtype=np.float64), np.asarray(queries, dtype=np.float64),
+                                np.array([0, *itertools.accumulate(sizes)], dtype=np.int64), float(tol_m))
+        if ok:
+            return [float(h) / float(n) if n else 0.0 for h, n in zip(hits.tolist(), sizes)]
     tree = cKDTree(points_world)
     out = []
     for o in outside_world:
@@ -251,22 +278,29 @@ def connected_outside_fractions(points_world: NDArray[np.float64], outside_world
     return out
 
 
+def _mean_depth(pts: NDArray[np.float64], T: NDArray[np.float64]) -> float:
+    """Mean z-depth [m] of points (N, 3) [m; world] in the camera at ``T`` (4, 4) [world] (1.0 for no points)."""
+    return float(np.mean((pts - T[:3, 3]) @ T[:3, 2])) if pts.shape[0] else 1.0
+
+
 def _check_isolated(ob: TargetObservation | Rejected, pts: NDArray[np.float64],
                     outside: tuple[list[NDArray[np.float64]], int] | None, intrinsics: CameraIntrinsics,
-                    T: NDArray[np.float64], config: RecognitionConfig) -> TargetObservation | Rejected:
+                    T: NDArray[np.float64], config: RecognitionConfig, compiled: bool = True,
+                    z_mean: float | None = None) -> TargetObservation | Rejected:
     """``ob``, or Rejected when its cluster continues past *both* long sides of the box
     (``max_connected_outside_fraction``). A band joins the cluster when its points lie within
     ``cluster_tolerance_m`` + the band's offset from the box [px] × the pixel footprint at the cluster of it.
     Both sides, because a box cut a little too tight on one side (detector jitter) lets a real bar
-    reach into one band; a false box on a larger surface has it on both."""
+    reach into one band; a false box on a larger surface has it on both. ``z_mean``: :func:`_mean_depth` of
+    ``pts`` if the caller has it."""
     if isinstance(ob, Rejected) or outside is None or config.max_connected_outside_fraction is None:
         return ob
     bands, offset_px = outside
     if not bands:
         return ob
-    z = float(np.mean((pts - T[:3, 3]) @ T[:3, 2]))
+    z = _mean_depth(pts, T) if z_mean is None else z_mean
     tol = config.cluster_tolerance_m + offset_px * intrinsics.pixel_footprint_m(max(z, 0.0))
-    fracs = connected_outside_fractions(pts, bands, tol)
+    fracs = connected_outside_fractions(pts, bands, tol, compiled=compiled)
     if min(fracs) > config.max_connected_outside_fraction:
         return Rejected(f"the surface continues past the box: {min(fracs):.2f} of the depth just outside each long side "
                         f"joins the cluster > max_connected_outside_fraction={config.max_connected_outside_fraction} "
@@ -275,16 +309,19 @@ def _check_isolated(ob: TargetObservation | Rejected, pts: NDArray[np.float64],
 
 
 def _plausible_frame(pts: NDArray[np.float64], label: str, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
-                     config: RecognitionConfig) -> TargetObservation | Rejected:
+                     config: RecognitionConfig, z_mean: float | None = None,
+                     compiled: bool = True) -> TargetObservation | Rejected:
     """Target frame of one cluster (N, 3) [m; world] seen by the camera at ``T`` (4, 4) [world], or why it
-    is not a plausible target (the checks of :func:`.target_frame.estimate_target_frame` + the diameter range)."""
+    is not a plausible target (the checks of :func:`.target_frame.estimate_target_frame` + the diameter range).
+    ``z_mean``: :func:`_mean_depth` of ``pts`` if the caller has it."""
     p_camera = T[:3, 3]
-    z_mean = float(np.mean((pts - p_camera) @ T[:3, 2])) if pts.shape[0] else 1.0
+    if z_mean is None:
+        z_mean = _mean_depth(pts, T)
     # Config fields are validated by pydantic and the points are finite: skip re-validation per box.
     ob = _estimate_target_frame(
         pts, p_camera, label, config.min_target_points, float(config.max_axis_tilt_deg),
         float(config.min_eigen_ratio), intrinsics.pixel_footprint_m(max(z_mean, 0.0)),
-        config.use_circle_fit, UP_WORLD_UNIT,
+        config.use_circle_fit, UP_WORLD_UNIT, compiled,
     )
     if isinstance(ob, Rejected):
         return ob
@@ -300,19 +337,23 @@ def _plausible_frame(pts: NDArray[np.float64], label: str, intrinsics: CameraInt
 
 
 def box_coverage(points_world: NDArray[np.float64], window: tuple[int, int, int, int], along_u: bool,
-                 intrinsics: CameraIntrinsics, T_world_camera: NDArray[np.float64]) -> float:
+                 intrinsics: CameraIntrinsics, T_world_camera: NDArray[np.float64], *, compiled: bool = True) -> float:
     """Fraction [-] of the pixel window ``window`` = (u0, v0, u1, v1) [px] that the points (N, 3) [m; world],
     projected into the camera at ``T_world_camera`` (4, 4), span along u (``along_u``) or v:
     (max − min + 1 px) / window side, at most 1.
 
     Measured along the detection box's long side (the side :func:`target_shrink` shrinks): an object
     crossing its bounding box spans that side of the shrunk window whole, even diagonally; something
-    that only intrudes into the box does not.
+    that only intrudes into the box does not. ``compiled``: the extent by :func:`.kernels.projected_extent`
+    (identical), else by numpy.
     """
     if points_world.shape[0] == 0:
         return 0.0
     u0, v0, u1, v1 = window
     p_cam = (points_world - T_world_camera[:3, 3]) @ T_world_camera[:3, :3]
+    if compiled:
+        f, axis, side = (intrinsics.fx, 0, u1 - u0) if along_u else (intrinsics.fy, 1, v1 - v0)
+        return min(1.0, (projected_extent(p_cam, float(f), axis) + 1.0) / float(side))
     if along_u:
         c, side = intrinsics.fx * p_cam[:, 0] / p_cam[:, 2], u1 - u0
     else:
@@ -322,7 +363,7 @@ def box_coverage(points_world: NDArray[np.float64], window: tuple[int, int, int,
 
 def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntrinsics, T: NDArray[np.float64],
                         config: RecognitionConfig, outside: tuple[list[NDArray[np.float64]], int] | None = None,
-                        ) -> TargetObservation | Rejected:
+                        compiled: bool = True) -> TargetObservation | Rejected:
     """The ``"coverage"`` rule of the module docstring over ``seg.candidates`` (nearest first): of the
     plausible candidates, the nearest whose box coverage is within ``coverage_tolerance`` of the best.
     A candidate's plausibility (its target frame and isolation) is worked out only when the rule needs
@@ -338,11 +379,12 @@ def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntri
     def check(i: int) -> TargetObservation | Rejected:
         if i not in checked:
             pts = cands[i]
-            checked[i] = _check_isolated(_plausible_frame(pts, label, intrinsics, T, config), pts, outside, intrinsics,
-                                         T, config)
+            z_mean = _mean_depth(pts, T)
+            checked[i] = _check_isolated(_plausible_frame(pts, label, intrinsics, T, config, z_mean, compiled), pts,
+                                         outside, intrinsics, T, config, compiled, z_mean)
         return checked[i]
 
-    cover = [box_coverage(pts, seg.window, along_u, intrinsics, T) for pts in cands]
+    cover = [box_coverage(pts, seg.window, along_u, intrinsics, T, compiled=compiled) for pts in cands]
     best = next((cover[i] for i in sorted(range(len(cands)), key=lambda i: -cover[i])
                  if not isinstance(check(i), Rejected)), None)
     if best is None:
@@ -362,13 +404,13 @@ def _select_by_coverage(seg: BoxSegment, det: Detection, intrinsics: CameraIntri
 
 def _anchor_segments(depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
                      T_world_camera: ArrayLike, config: RecognitionConfig, labels: Sequence[str] | None,
-                     depth_scale: float | None, executor: Executor | None,
-                     n_candidates: int) -> tuple[list[Detection], list[BoxSegment], NDArray[np.float64]]:
+                     depth_scale: float | None, executor: Executor | None, n_candidates: int,
+                     compiled: bool = True) -> tuple[list[Detection], list[BoxSegment], NDArray[np.float64]]:
     """Anchor boxes → (detections, their segments with up to ``n_candidates`` clusters, camera position (3,) [m; world])."""
     arr, T, scale = _prepare(depth, intrinsics, T_world_camera, depth_scale)
     dets = _as_detections(boxes, labels, "anchor")
     segments = _start_segment(arr, intrinsics, dets, T, [config.anchor_shrink_ratio] * len(dets), config, scale,
-                              executor, n_candidates=n_candidates)()
+                              executor, n_candidates=n_candidates, compiled=compiled)()
     return dets, segments, T[:3, 3]
 
 
@@ -382,10 +424,11 @@ def recognise_anchors(
     labels: Sequence[str] | None = None,
     depth_scale: float | None = None,
     executor: Executor | None = None,
+    compiled: bool = True,
 ) -> list[AnchorObservation | Rejected]:
     """Flying-anchor positions [m; world] of drone boxes (same arguments as :func:`recognise_targets`)."""
     dets, segments, p_camera = _anchor_segments(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale,
-                                                executor, 1)
+                                                executor, 1, compiled)
     out: list[AnchorObservation | Rejected] = []
     for det, seg in zip(dets, segments):
         if seg.reason:
@@ -393,7 +436,8 @@ def recognise_anchors(
             continue
         out.append(
             _estimate_anchor_position(
-                seg.points_world, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m)
+                seg.points_world, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m),
+                compiled,
             )
         )
     return out
@@ -409,17 +453,19 @@ def recognise_anchor_candidates(
     labels: Sequence[str] | None = None,
     depth_scale: float | None = None,
     executor: Executor | None = None,
+    compiled: bool = True,
 ) -> list[list[AnchorObservation]]:
     """Per anchor box (in order), positions [m; world] of up to ``anchor_candidate_clusters`` of its
     clusters, nearest first (those with at least ``min_anchor_points``; empty when none): the caller
     picks by its own prediction (e.g. :func:`~flyanchor.anchor_control.ekf.assign_observations`).
     ``[0]`` is what :func:`recognise_anchors` returns. Arguments as :func:`recognise_targets`."""
     dets, segments, p_camera = _anchor_segments(depth, boxes, intrinsics, T_world_camera, config, labels, depth_scale,
-                                                executor, config.anchor_candidate_clusters)
+                                                executor, config.anchor_candidate_clusters, compiled)
     out: list[list[AnchorObservation]] = []
     for det, seg in zip(dets, segments):
         obs = [] if seg.reason else [
-            _estimate_anchor_position(pts, p_camera, det.label, config.min_anchor_points, float(config.anchor_surface_offset_m))
+            _estimate_anchor_position(pts, p_camera, det.label, config.min_anchor_points,
+                                      float(config.anchor_surface_offset_m), compiled)
             for pts in seg.candidates]
         out.append([o for o in obs if isinstance(o, AnchorObservation)])
     return out
@@ -436,13 +482,17 @@ class Recogniser:
     core it is ≈ 2 % slower than the plain functions (no free core to use), hence
     :data:`DEFAULT_RECOGNISER_THREADS` = 1; re-measure with :mod:`flyanchor.bench_perception`, whose
     ``parallel_capacity_2threads_*`` keys say whether a second core was actually free.
+    ``compiled`` is passed to the recognisers (numba kernels, default, or their numpy references).
     """
 
-    def __init__(self, config: RecognitionConfig = _DEFAULT_CONFIG, *, threads: int = 2) -> None:
+    def __init__(self, config: RecognitionConfig = _DEFAULT_CONFIG, *, threads: int = 2, compiled: bool = True) -> None:
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        if not isinstance(compiled, bool):
+            raise ValueError(f"compiled must be a bool, got {compiled!r}")
         self.config = config
         self.threads = threads
+        self.compiled = compiled
         self._pool: ThreadPoolExecutor | None = (
             ThreadPoolExecutor(max_workers=threads - 1, thread_name_prefix="recogniser") if threads > 1 else None
         )
@@ -450,26 +500,29 @@ class Recogniser:
     def targets(self, depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
                 T_world_camera: ArrayLike, **kwargs: Any) -> list[TargetObservation | Rejected]:
         """:func:`recognise_targets` with this object's config and pool."""
-        return recognise_targets(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool, **kwargs)
+        return recognise_targets(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool,
+                                 compiled=self.compiled, **kwargs)
 
     def anchors(self, depth: ArrayLike, boxes: Sequence[Detection] | ArrayLike, intrinsics: CameraIntrinsics,
                 T_world_camera: ArrayLike, **kwargs: Any) -> list[AnchorObservation | Rejected]:
         """:func:`recognise_anchors` with this object's config and pool."""
-        return recognise_anchors(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool, **kwargs)
+        return recognise_anchors(depth, boxes, intrinsics, T_world_camera, self.config, executor=self._pool,
+                                 compiled=self.compiled, **kwargs)
 
     def recognise(self, depth: ArrayLike, targets: Sequence[Detection] | ArrayLike, anchors: Sequence[Detection] | ArrayLike,
                   intrinsics: CameraIntrinsics, T_world_camera: ArrayLike, *, depth_scale: float | None = None,
                   ) -> tuple[list[TargetObservation | Rejected], list[AnchorObservation | Rejected]]:
         """(target results, anchor results) of one frame; identical to the two functions called in turn.
 
-        With a pool, the target boxes' k-d tree build + ``query_pairs`` (GIL released; the largest
-        GIL-free job of the frame) runs whole on the worker while this thread does the whole anchor
-        chain (not split: overlapping it with the anchors balances about as well, with one hand-off).
+        With a pool, the target boxes' clustering (:func:`.kernels.segment_clusters`, or the k-d tree
+        build + ``query_pairs`` of the numpy chain; GIL released, the largest GIL-free job of the frame)
+        runs whole on the worker while this thread does the whole anchor chain (not split: overlapping
+        it with the anchors balances about as well, with one hand-off).
         """
         finish_targets = _start_targets(depth, targets, intrinsics, T_world_camera, self.config, None, depth_scale,
-                                        self._pool, offload_whole=True, split=False)
+                                        self._pool, offload_whole=True, split=False, compiled=self.compiled)
         anchor_results = recognise_anchors(depth, anchors, intrinsics, T_world_camera, self.config,
-                                           depth_scale=depth_scale)
+                                           depth_scale=depth_scale, compiled=self.compiled)
         return finish_targets(), anchor_results
 
     def close(self) -> None:

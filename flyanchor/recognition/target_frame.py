@@ -36,6 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from flyanchor.frames import Z_UP_WORLD
+from flyanchor.recognition.kernels import centroid_offsets, cross_section, cylinder_profile
+from flyanchor.recognition.kernels import line_rms as line_rms_kernel
 from flyanchor.validate import (check_in_range, check_int_at_least, check_points, check_positive, check_quaternion,
                                 check_vector)
 
@@ -180,17 +182,60 @@ def estimate_target_frame(
 UP_WORLD_UNIT: NDArray[np.float64] = check_vector("up_world", Z_UP_WORLD, 3) / np.linalg.norm(check_vector("up_world", Z_UP_WORLD, 3))
 
 
+def _centroid_offsets_reference(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(centroid (3,) [m], pts − centroid (N, 3) [m]) of points (N ≥ 1, 3) [m] (numpy reference of
+    :func:`.kernels.centroid_offsets`)."""
+    centroid = pts.mean(axis=0)
+    return centroid, pts - centroid
+
+
+def _cross_section_reference(local: NDArray[np.float64], v0: float, v1: float, k_lo: int, k_hi: int,
+                             ) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, float]:
+    """Cross-section (s, d) (N,) [m] of points ``local`` (N, 3) [m; target axes] for the viewing direction
+    (v0, v1), min and max of s, visible length [m] (numpy reference of :func:`.kernels.cross_section`)."""
+    a, along, b = local[:, 0], local[:, 1], local[:, 2]
+    part = np.partition(along, (k_lo, k_hi))
+    s = b * v0 - a * v1  # l2 = (-v1, v0)
+    d = a * v0 + b * v1
+    return s, d, float(s.min()), float(s.max()), float(part[k_hi] - part[k_lo])
+
+
+def _cylinder_profile_reference(s: NDArray[np.float64], d: NDArray[np.float64], r_sil: float, s_mid: float,
+                                ) -> tuple[float, float, float, NDArray[np.float64]]:
+    """(depth of the cylinder axis [m], RMS residual about it [m], mean(d) [m], d − mean(d) (N,) [m]) of a
+    cross-section (s, d) (N,) [m] (numpy reference of :func:`.kernels.cylinder_profile`)."""
+    sc = s - s_mid
+    bulge = np.sqrt(np.maximum(r_sil * r_sil - sc * sc, 0.0))
+    depth_axis = float(np.mean(d + bulge))
+    cylinder_rms = float(np.sqrt(np.mean((d + bulge - depth_axis) ** 2)))
+    d_mean = float(d.mean())
+    return depth_axis, cylinder_rms, d_mean, d - d_mean
+
+
+def _line_rms_reference(d0: NDArray[np.float64], s: NDArray[np.float64], slope: float) -> float:
+    """RMS [m] of ``d0 − slope · s`` (N,) [m] (numpy reference of :func:`.kernels.line_rms`)."""
+    return float(np.sqrt(np.mean((d0 - slope * s) ** 2)))
+
+
 def _estimate_target_frame(
     pts: NDArray[np.float64], cam: NDArray[np.float64], label: str, n_min: int, tilt_max: float,
-    ratio_min: float, footprint: float, use_circle_fit: bool, up: NDArray[np.float64],
+    ratio_min: float, footprint: float, use_circle_fit: bool, up: NDArray[np.float64], compiled: bool = True,
 ) -> TargetObservation | Rejected:
-    """Unchecked core of :func:`estimate_target_frame` (finite (N, 3) float64 points, unit ``up``)."""
+    """Unchecked core of :func:`estimate_target_frame` (finite (N, 3) float64 points, unit ``up``).
+
+    ``compiled``: the elementwise steps and reductions by the kernels of :mod:`.kernels` (numpy's
+    summation order, identical results), else by their numpy references; the covariance, its
+    eigenvectors, the projections and dot products are numpy's (BLAS / LAPACK) either way."""
     n = pts.shape[0]
     if n < n_min:
         return Rejected(f"too few points: {n} < min_points={n_min}", label, n)
 
-    centroid = pts.mean(axis=0)
-    rel = pts - centroid
+    if compiled:
+        centroid, rel = centroid_offsets(pts)
+        # numba's arrays carry their own float64 dtype instance; numpy's keeps results as the reference's.
+        centroid, rel = centroid.view(np.float64), rel.view(np.float64)
+    else:
+        centroid, rel = _centroid_offsets_reference(pts)
     cov = rel.T @ rel / n
     evals, evecs = np.linalg.eigh(cov)
     if evals[2] <= 0.0 or evals[2] < ratio_min * max(evals[1], 0.0):
@@ -212,36 +257,31 @@ def _estimate_target_frame(
 
     # Project once onto the target axes: columns (x, y, z) coordinates relative to the centroid.
     local = rel @ R
-    a, along, b = local[:, 0], local[:, 1], local[:, 2]
     k_lo, k_hi = int(round(0.02 * (n - 1))), int(round(0.98 * (n - 1)))
-    part = np.partition(along, (k_lo, k_hi))
-    visible_length = float(part[k_hi] - part[k_lo])
 
     # Cross-section plane ⊥ y, spanned by (x, z); v = viewing direction, l = lateral direction.
     view = centroid - cam
     v2 = np.array([float(view @ x), float(view @ z)])
     v2 /= max(math.hypot(v2[0], v2[1]), 1e-12)
-    s = b * v2[0] - a * v2[1]  # l2 = (-v2[1], v2[0])
-    d = a * v2[0] + b * v2[1]
-    r_sil = 0.5 * math.sqrt(12.0 * float(s @ s) / n + footprint * footprint)  # mean(s) = 0
-    s_mid = 0.5 * (float(s.min()) + float(s.max()))
-    sc = s - s_mid
-    bulge = np.sqrt(np.maximum(r_sil * r_sil - sc * sc, 0.0))
-    depth_axis = float(np.mean(d + bulge))
-    cylinder_rms = float(np.sqrt(np.mean((d + bulge - depth_axis) ** 2)))
-    # Straight depth profile d = a + b·s (least squares; mean(s) = 0): a planar strip across the bar.
-    d0 = d - float(d.mean())
+    v0, v1 = float(v2[0]), float(v2[1])
+    s, d, s_min, s_max, visible_length = (cross_section if compiled else _cross_section_reference)(
+        local, v0, v1, k_lo, k_hi)
     ss = float(s @ s)
-    line_res = d0 - (float(s @ d0) / ss) * s if ss > 0.0 else d0
-    line_rms = float(np.sqrt(np.mean(line_res**2)))
+    r_sil = 0.5 * math.sqrt(12.0 * ss / n + footprint * footprint)  # mean(s) = 0
+    s_mid = 0.5 * (s_min + s_max)
+    depth_axis, cylinder_rms, d_mean, d0 = (cylinder_profile if compiled else _cylinder_profile_reference)(
+        s, d, r_sil, s_mid)
+    # Straight depth profile d = a + b·s (least squares; mean(s) = 0): a planar strip across the bar.
+    slope = float(s @ d0) / ss if ss > 0.0 else 0.0
+    line_rms = (line_rms_kernel if compiled else _line_rms_reference)(d0, s, slope)
     centre2 = np.array([-s_mid * v2[1] + depth_axis * v2[0], s_mid * v2[0] + depth_axis * v2[1]])
     radius, method = r_sil, "silhouette"
 
     if use_circle_fit and r_sil > 0.0:
-        fit = _kasa_circle(a, b)
+        fit = _kasa_circle(local[:, 0], local[:, 2])
         if fit is not None:
             ca, cb, r_fit, rms = fit
-            behind = (ca * v2[0] + cb * v2[1]) > float(d.mean())
+            behind = (ca * v2[0] + cb * v2[1]) > d_mean
             if abs(r_fit - r_sil) < 0.35 * r_sil and rms < 0.3 * r_fit and behind:
                 centre2, radius, method = np.array([ca, cb]), r_fit, "circle"
 
