@@ -233,6 +233,9 @@ def run_hardware_mission(config_path: str | Path, *, out_dir: str | Path = "out/
     try:
         try:
             det = _make_detector(detector)
+            from flyanchor.recognition.kernels import warm_up
+
+            warm_up()  # compiled (or loaded) now, before any device is opened: the first frame does not stall
             rig = HardwareRig(cfg, pid=stack.pid, **dict(rig_options or {}))
         except HardwareSetupError:
             raise
