@@ -4,7 +4,7 @@
 control_rate_hz: 30.0  # EKF / PID / rc rate [Hz]
 head_settle_s: 0.6  # wait after moving the head before using frames [s]
 scan_aims_cubix: null  # points the head looks at while scanning [m; CubiX frame]; null = the front (2, 0, 1.4) with up to two drones, else the front and the back (-2, 0, 1.4)
-scan_views_deg: [[0.0, 0.0], [14.0, 0.0], [-14.0, 0.0], [14.0, 10.0], [-14.0, 10.0]]  # (pan, tilt) offsets [deg] of the views swept around each scan aim (tilt positive = up): the detector sees the scene from several directions (cliff: the bar at the image centre scored 0.08-0.24 in 3 of 20 seeds, below the 0.25 threshold, and 0.4-0.85 at 14 deg pan)
+scan_views_deg: [[0.0, 0.0], [14.0, 0.0], [-14.0, 0.0], [14.0, 10.0], [-14.0, 10.0]]  # (pan, tilt) offsets [deg] of the views swept around each scan aim (tilt positive = up): the detector sees the scene from several directions, because its score for a target depends on where the target lies in the image and a single view can leave it below the threshold
 scan_frames_per_aim: 6  # frames used per scan view
 max_target_tilt_deg: 25.0  # targets steeper than this are not tied to [deg]
 anchor_mask_margin_m: 0.05  # depth pixels in an anchor's box within this of a known target's surface are ignored (a drone behind a bar shares its box) [m]
@@ -19,14 +19,14 @@ wind_speed_mps: 0.1  # winding speed while tensioning [m/s]
 take_up_tension_n: 1.0  # winch tension at which the slack between the exit and the target is taken up: the winch holds and the drone winds its tail (stack tail_wind) [N]
 hang_tension_n: 1.0  # winch tension at which the slack between the exit and the target is taken up: the drone's motors go off and it hangs on its tail, and the winch winds on slowly (keep_taut_speed_mps) toward lock_tension_n [N]
 keep_taut_speed_mps: 0.02  # a locked wire that falls below keep_taut_tension_n while the others are tied is wound in at this speed [m/s] (also the slow winding that draws a hanging drone in to its crossing)
-keep_taut_tension_n: 5.0  # a locked wire below this tension while the others are tied is wound in slowly [N]; below lock_tension_n, since the caught knot holds without it (two front wires kept at the 20 N lock tension dragged CubiX 0.7 m across the ground in four_frames, seed 0)
+keep_taut_tension_n: 5.0  # a locked wire below this tension while the others are tied is wound in slowly [N]; below lock_tension_n, since the caught knot holds without it and wires kept at the lock tension can drag CubiX across the ground
 keep_taut_hysteresis: 1.5  # ... until its tension is back above keep_taut_tension_n times this, then held [-]
 draw_in_max_m: 2.0  # after the motors go off, the winch draws the hanging drone in by at most this much wire while waiting for lock_tension_n; past it the tie has failed (the hook never caught: the wire pulls through) [m]
 lock_settle_s: 1.0  # after the motors go off (the winch holding), the drone settles on its wire this long; then the wire is locked once it holds lock_tension_n, wound in at keep_taut_speed_mps until it does [s]
 slip_tension_n: 2.0  # while driving, a locked wire below this tension [N] for slip_time_s has slipped off its target
 slip_time_s: 0.5  # see slip_tension_n [s]
 phase_timeout_s: 60.0  # timeout of each phase [s]
-tying_timeout_s: 120.0  # timeout of the tying flight: a side's paths with the extra turn took 43–47 s in four_frames and once more than phase_timeout_s (60 s: the mission failed in 'tying') [s]
+tying_timeout_s: 120.0  # timeout of the tying flight [s]; longer than phase_timeout_s, because a path with the planner's extra turn takes close to a minute to fly, and sometimes more
 tension_timeout_s: 120.0  # timeout of the tension phase: slack take-up, tail winding (up to tail_wind.max_turns) and locking [s]
 recognise_timeout_s: 20.0  # a drone not recognised in the camera this long after take-off fails the mission (it is reported, every drone lands) [s]
 camera_loss_timeout_s: null  # a flying drone without an accepted camera fix this long fails the phase, naming it (its EKF coasts on odometry until then) [s]; null: never (each anchor's longest gap is reported as max_camera_gap_s)

@@ -26,7 +26,7 @@ recognition:
   use_circle_fit: false  # try a Kasa circle fit of the bar cross-section before the silhouette model (off: on synthetic D455 data the silhouette model is more accurate, Kasa is biased low on a noisy half arc)
   min_anchor_points: 10  # fewest raw points in an anchor cluster [points]
   border_margin_px: 2  # target boxes within this many pixels of the image border are rejected as truncated (their centre and length along the bar would be biased) [px]; null = keep them (paper)
-  anchor_candidate_clusters: 3  # recognise_anchor_candidates: clusters of an anchor box kept as candidates, nearest first [clusters]; the anchor EKFs' gates pick among them (a drone just behind its target shares the box with the target and the wire wrapped on it, whose cluster is nearer: in the cliff mission, with the nearest cluster only, fixes 0.2–0.36 m off were accepted while the drone sat behind its bar)
+  anchor_candidate_clusters: 3  # recognise_anchor_candidates: clusters of an anchor box kept as candidates, nearest first [clusters]; the anchor EKFs' gates pick among them, because a drone just behind its target shares the box with the target and the wire wrapped on it, whose cluster is nearer than the drone's
   anchor_surface_offset_m: 0.03  # shift of the anchor centroid away from the camera to undo the visible-surface bias [m]; 0 = paper, 0.03 ≈ the depth of a Tello's visible surface centroid in front of its body centre
   cluster_selection: coverage  # which cluster of a target box is the target: 'nearest' = nearest to the camera (paper); 'coverage' = the nearest of the plausible cylinders that span the box about as well as the best one (see min_box_coverage, coverage_tolerance)
   max_candidate_clusters: 6  # 'coverage' selection: clusters of a target box tried, nearest first [clusters]
@@ -37,7 +37,7 @@ recognition:
   max_connected_outside_fraction: 0.3  # a target cluster is rejected when, in each of the two bands just outside its box's long sides (along the middle of the box), more than this fraction of the valid depth pixels join it (lie within cluster_tolerance_m plus the band's offset in pixels at its depth): the surface goes on past the box (a strip of a wall, the ground or a trunk cut out by a false box), a bar does not [-]; null = no check
   outside_band_gap_px: 3  # gap between a target box's long side and the band just outside it checked by max_connected_outside_fraction (at least this, at least a quarter of the box's short side) [px]
   outside_band_px: 3  # thickness of each band checked by max_connected_outside_fraction [px]
-  max_cylinder_line_rms_ratio: 1.5  # a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; measured on D455-noise renders: real bars and branches <= 1.3, wall / ground strips >= 2.1; null = no check
+  max_cylinder_line_rms_ratio: 1.5  # a target cluster whose depth profile across the axis fits a straight line better than the cylinder by more than this (cylinder RMS / line RMS) is a strip of a plane (wall, ground), not a bar [-]; the default lies between the ratios of bars and branches and those of wall and ground strips under D455 depth noise; null = no check
 # targets manager (Kalman filter per target)
 targets:
   c_target_m: 0.3  # Association radius c_target [m]: an observation closer than this to a known target's position updates it, otherwise a new target is registered.
@@ -56,17 +56,17 @@ targets:
   twin_axis: z  # Target-frame axis of the half-turn symmetry (bar seen from its other side); None disables twin handling.
 # CubiX's V-SLAM drift estimated from the mapped targets seen again after the scan
 relocalise:
-  enabled: true  # Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it (four_frames seed 0, YOLO: anchor RMSE 2.8-3.6 cm, drift estimate within 1.3 cm of the truth after 245 s).
+  enabled: true  # Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it; on by default, because the drift grows through a mission and offsets every later camera fix from the targets mapped in the scan.
   min_observability: 0.5  # Directions in which the map's targets constrain the drift less than this (eigenvalues of Σ (I − u uᵀ) over the targets' axes u) are not estimated: four bars all along y say nothing about y, and nearly parallel bars would amplify their small disagreements along it [-].
   drift_density_m_per_sqrt_s: 0.002  # Random-walk density of the V-SLAM position drift per axis [m/√s] (the simulated T265's: 0.002).
-  meas_sigma_m: 0.01  # 1σ noise of a re-observed target's position across its axis [m] (scan observations scatter by ≈ 5-10 mm).
+  meas_sigma_m: 0.01  # 1σ noise of a re-observed target's position across its axis [m] (about the scatter of the scan's own observations of a target).
   gate_distance_m: 0.15  # An observation is associated with a map target whose axis line passes within this of it [m] ...
   gate_axis_deg: 20.0  # ... and whose axis is within this of the observation's [deg].
   gate_chi2: 13.8  # Innovations with a squared Mahalanobis distance above this (2 degrees of freedom; 13.8 ≈ p 0.001) are rejected [-].
   max_drift_m: 0.3  # Largest drift the estimate may reach [m] (beyond it the estimate is clipped: a wrong association, not drift).
 # the scan's depth obstacle map (surfaces the detector may have missed), kept clear by the tying paths
 obstacles:
-  enabled: true  # Map every surface the scan's depth frames see and keep the tying paths clear of it as of the other targets (the shipped YOLO misses the tree scene's lower limb, seen end-on, in 19 of 20 seeds; the planned path ran through it).
+  enabled: true  # Map every surface the scan's depth frames see and keep the tying paths clear of it as of the other targets, because the detector can miss an obstacle (a branch seen end-on) that a tying path would otherwise run through.
   voxel_m: 0.04  # Edge of the map's voxels [m].
   pixel_stride: 4  # Every this-many-th row and column of a depth frame is mapped [px].
   min_frames: 3  # A voxel is an obstacle once seen in this many frames [frames].
@@ -93,10 +93,10 @@ planner:
   crossing_offset_m: 0.3  # Shift along the bar (y) between the first and second pass, which makes the wire cross itself [m].
   approach_height_m: 0.15  # Extra height of waypoint 0 above the top side of the tube, so the drone approaches from above [m].
   mirror: false  # Reflect the path about the target XZ plane (y → -y).
-  extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); the capstan grows as e^{μθ} (scripts/tie_bench.py cliff --extra-turns 1: 2.5 turns, tied at 20 and 80 N, vs 1.6 turns slipping at 80 N without; in the full cliff mission the tie then held 52–88 N through the drive). 0 = the paper's six waypoints.
+  extra_turns: 1  # Full turns flown round the bar at the first pass's y after the first one (4 waypoints each, between waypoints 3 and 4); one by default, because the tension a wrap holds grows as e^{μθ} with its wrap angle θ (capstan) and each turn adds 2π. 0 = the paper's six waypoints.
   obstacle_gap_m: 0.1  # Free gap kept between the drone's hull (drone_radius_m) and any other known target (a neighbouring branch or bar) along the tying path [m]; see along_bar_shifts_m.
-  along_bar_shifts_m: [0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3]  # Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap, see shift_min_gain_m (the paper's outdoor run hit a neighbouring branch; tree seed 11 pinned its drone under one for 50 s) [m]. Shifts that would put the turns off the seen part of the bar are skipped.
-  shift_min_gain_m: 0.02  # A shift later in along_bar_shifts_m replaces the best one so far only if its clearance is larger by more than this [m] (the cliff's wall edge, along the whole bar, is 0.217 m from the unshifted path and 0.220 m from one shifted 0.1 m: the path stays unshifted).
+  along_bar_shifts_m: [0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3]  # Shifts of the whole path along the bar (target y) tried in this order; the first whose path keeps obstacle_gap_m from every other known target and mapped surface is flown, else the one with the largest gap, see shift_min_gain_m [m]: so that a tying path keeps clear of a neighbouring branch (the paper's outdoor failure). Shifts that would put the turns off the seen part of the bar are skipped.
+  shift_min_gain_m: 0.02  # A shift later in along_bar_shifts_m replaces the best one so far only if its clearance is larger by more than this [m], so that an obstacle running along the whole bar (a wall edge), which no shift clears, leaves the path unshifted.
   own_target_margin_m: 0.06  # Obstacle-map points within the target's radius plus this of its axis line are the target itself, not obstacles [m] (depth noise ≈ 1.5 cm at 3 m, axis error ≈ 5 mm).
   second_pass: auto  # 'parallel': waypoint 5 at y = +s/2; 'riding': waypoint 5 back across the first turn at y = -3s/2, so the last pass over the top rides over the first turn; 'auto': riding where the wire exit (when known) makes the standing part pass in front of waypoint 3 (see plan_tying_path_target), else parallel.
 # waypoint sequencer
@@ -105,14 +105,14 @@ sequencer:
   max_reach_speed_mps: 0.15  # also require a fused speed below this [m/s]; null = no speed condition
 # winding the wire's tail onto the target after the tying path
 tail_wind:
-  enabled: false  # Wind the tail after the tying path (False: the tying flight ends at the path's last waypoint). Off by default: in the simulated missions it shortened the hanging tail on the cliff (anchor 0.46 → 0.26–0.29 m from the bar's axis) but not in four_frames (0.40, 0.32, 0.48, 0.17 m against ≈ 0.3 m), and no anchor came within the 0.15 m that `tied` needs. Superseded since the simulated wire is slippery (μ 0.15) and the hook catches at the crossing: the winch now draws the hanging drone in to the crossing (anchors 4–7 cm from the axis); kept for wires that grip their tail (rough branches).
-  pull_time_s: 3.0  # First the drone only pulls away from the axis for this long, at pull_speed_mps: the tail the tying flight left slack (0.18 m measured) is pulled straight before the orbit starts [s].
+  enabled: false  # Wind the tail after the tying path (False: the tying flight ends at the path's last waypoint). Off by default: on a slippery wire (the simulated μ 0.15) the winch draws the hanging drone in along its tail until its hook catches at the crossing, which leaves no tail to wind; kept for wires that grip their tail (rough branches).
+  pull_time_s: 3.0  # First the drone only pulls away from the axis for this long, at pull_speed_mps: the tail the tying flight left slack is pulled straight before the orbit starts [s].
   pull_speed_mps: 0.06  # See pull_time_s [m/s].
-  tangential_speed_mps: 0.15  # Then: speed round the bar, in the wrap's sense [m/s]. Faster, the drone hits the end of its tail and rebounds (0.25 m/s: 0.15–0.44 m swings in the cliff mission).
+  tangential_speed_mps: 0.15  # Then: speed round the bar, in the wrap's sense [m/s]; slow, because a faster drone hits the end of its tail and rebounds.
   outward_speed_mps: 0.03  # ... plus this push away from the axis that keeps the tail taut; the wire stops it [m/s].
   y_gain_per_s: 1.0  # Gain holding the drone at the y where the winding started [1/s].
   stop_gap_m: 0.09  # Winding stops once the drone's centre is this close to the target's surface (its tail is about as long) while it is in the stop sector [m].
-  stop_sector_deg: [-180.0, -80.0]  # Angles θ = atan2(z, x) [deg; target frame] where the winding may stop: behind and below the target, so that the drone, its motors off, falls on in the wrap's sense (stopped above the near side it falls back and unwinds ≈ r·Δθ: 6 cm measured on the simulated wire).
+  stop_sector_deg: [-180.0, -80.0]  # Angles θ = atan2(z, x) [deg; target frame] where the winding may stop: behind and below the target, so that the drone, its motors off, falls on in the wrap's sense (stopped above the near side it falls back and unwinds ≈ r·Δθ).
   touch_gap_m: 0.055  # Winding stops anywhere once the drone's centre is this close to the target's surface (its rotor guards touch it: the tail is wound in) [m].
   max_turns: 3.0  # Winding also stops after this many turns round the bar (the tail would not wind on) [-].
 # anchor EKF and gating
@@ -176,10 +176,10 @@ drive:
   max_winch_speed_mps: 0.12  # Largest winch speed the drive commands [m/s] (≤ the winches' 0.242 m/s): a body that lags its reference (dragged on the ground, stuck on a wall) is not jerked free by winding at full speed.
   compliance_m_per_n: 0.001  # Wire paid out per newton above its share of the load (wound in below it) [m/N]; keep gain·compliance·stiffness·dt well below 1 (the simulated wires: ≈ 7000 N/m).
   max_compliance_m: 0.15  # Largest length correction the compliance may make [m].
-  tension_damping_m_per_n: 4.0e-05  # Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires (tree climb: 21–185 N swings at ≈ 1.5 Hz without); 0 = off.
+  tension_damping_m_per_n: 4.0e-05  # Winch speed per rate of tension change [(m/s)/(N/s) = m/N]: a rising tension pays out, a falling one winds in, so the winches damp CubiX bouncing on its elastic wires; 0 = off.
   tension_rate_filter_s: 0.05  # Time constant of the low-pass on the measured tension's rate [s].
   tension_limit_n: 150.0  # A wire above this tension is never wound further [N] (the winches' continuous limit is 180 N).
-  tension_relief_mps_per_n: 0.004  # Above tension_limit_n a wire pays out at least this fast per newton over [(m/s)/N] (0.004: the drive's 0.12 m/s at 30 N over), so a jerk (CubiX swinging under its tie as it tops the cliff) is let out instead of held; 0 = only stop winding.
+  tension_relief_mps_per_n: 0.004  # Above tension_limit_n a wire pays out at least this fast per newton over [(m/s)/N] (0.004: the drive's 0.12 m/s at 30 N over), so a jerk (CubiX swinging under its tie as it tops a ledge) is let out instead of held; 0 = only stop winding.
   settle_s: 2.0  # Time the reference stays at the end of a move before the next [s].
   single_wire_approach_m: 0.6  # With one wire: the climb brings the exit this far from the tie point (straight line) [m].
   climb_extra_s: 20.0  # With one wire: after the climb's planned time, the reference waits at its goal this long at most while CubiX still comes closer (by 1 cm per climb_stall_s) [s].

@@ -46,14 +46,14 @@ class TailWindConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    enabled: bool = Field(False, description="Wind the tail after the tying path (False: the tying flight ends at the path's last waypoint). Off by default: in the simulated missions it shortened the hanging tail on the cliff (anchor 0.46 → 0.26–0.29 m from the bar's axis) but not in four_frames (0.40, 0.32, 0.48, 0.17 m against ≈ 0.3 m), and no anchor came within the 0.15 m that `tied` needs. Superseded since the simulated wire is slippery (μ 0.15) and the hook catches at the crossing: the winch now draws the hanging drone in to the crossing (anchors 4–7 cm from the axis); kept for wires that grip their tail (rough branches).")
-    pull_time_s: float = Field(3.0, ge=0.0, le=30.0, description="First the drone only pulls away from the axis for this long, at pull_speed_mps: the tail the tying flight left slack (0.18 m measured) is pulled straight before the orbit starts [s].")
+    enabled: bool = Field(False, description="Wind the tail after the tying path (False: the tying flight ends at the path's last waypoint). Off by default: on a slippery wire (the simulated μ 0.15) the winch draws the hanging drone in along its tail until its hook catches at the crossing, which leaves no tail to wind; kept for wires that grip their tail (rough branches).")
+    pull_time_s: float = Field(3.0, ge=0.0, le=30.0, description="First the drone only pulls away from the axis for this long, at pull_speed_mps: the tail the tying flight left slack is pulled straight before the orbit starts [s].")
     pull_speed_mps: float = Field(0.06, gt=0.0, le=1.0, description="See pull_time_s [m/s].")
-    tangential_speed_mps: float = Field(0.15, gt=0.0, le=2.0, description="Then: speed round the bar, in the wrap's sense [m/s]. Faster, the drone hits the end of its tail and rebounds (0.25 m/s: 0.15–0.44 m swings in the cliff mission).")
+    tangential_speed_mps: float = Field(0.15, gt=0.0, le=2.0, description="Then: speed round the bar, in the wrap's sense [m/s]; slow, because a faster drone hits the end of its tail and rebounds.")
     outward_speed_mps: float = Field(0.03, ge=0.0, le=1.0, description="... plus this push away from the axis that keeps the tail taut; the wire stops it [m/s].")
     y_gain_per_s: float = Field(1.0, ge=0.0, le=10.0, description="Gain holding the drone at the y where the winding started [1/s].")
     stop_gap_m: float = Field(0.09, gt=0.0, le=1.0, description="Winding stops once the drone's centre is this close to the target's surface (its tail is about as long) while it is in the stop sector [m].")
-    stop_sector_deg: tuple[float, float] = Field((-180.0, -80.0), description="Angles θ = atan2(z, x) [deg; target frame] where the winding may stop: behind and below the target, so that the drone, its motors off, falls on in the wrap's sense (stopped above the near side it falls back and unwinds ≈ r·Δθ: 6 cm measured on the simulated wire).")
+    stop_sector_deg: tuple[float, float] = Field((-180.0, -80.0), description="Angles θ = atan2(z, x) [deg; target frame] where the winding may stop: behind and below the target, so that the drone, its motors off, falls on in the wrap's sense (stopped above the near side it falls back and unwinds ≈ r·Δθ).")
     touch_gap_m: float = Field(0.055, gt=0.0, le=1.0, description="Winding stops anywhere once the drone's centre is this close to the target's surface (its rotor guards touch it: the tail is wound in) [m].")
     max_turns: float = Field(3.0, gt=0.0, le=10.0, description="Winding also stops after this many turns round the bar (the tail would not wind on) [-].")
 

@@ -75,7 +75,7 @@ class SimWorldConfig(BaseModel):
                                          "Coulomb μ 0.15 static / 0.1 dynamic on the bars, branches, walls and ground: a 1.5 mm Dyneema (UHMWPE) braid is "
                                          "slippery (rope-on-host coefficients measured for polyester braids: 0.14–0.25 on aluminium and steel, 0.36 on wood; "
                                          "bare UHMWPE lower still), so the winch draws a hanging anchor in along its tail until its hook catches at the "
-                                         "crossing (WireParams.hook_catch), the paper's lock; at μ 0.5 the wire's own weight gripped the tail through the turns")
+                                         "crossing (WireParams.hook_catch), the paper's lock; on a grippier wire its own weight holds the tail through the turns and the winch cannot draw the anchor in")
     wire_threads: int | None = Field(None, ge=1, le=8, description="threads that step the wires side by side within a physics step [-]: each wire's step depends on its own exit, anchor and winch only, and its compiled kernel runs without the GIL, so the results do not depend on the count; None = one per core (NUMBA_NUM_THREADS when set, as in `flyanchor eval`'s workers), at most the number of wires")
     wire_force_tau_s: float = Field(0.02, gt=0.0, le=1.0, description="time constant of the wire pull applied to a drone [s] (explicit coupling: see SimWorld.step)")
     hanging_drone_on_wire: bool = Field(True, description="a drone whose motors are off in the air (emergency, or landed once it hangs still) is integrated as its wire's end mass inside the rope solve and its body follows it (the explicit drone-wire coupling is unstable for a 92 g body on a short taut tail)")

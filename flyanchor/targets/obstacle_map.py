@@ -36,7 +36,7 @@ class ObstacleMapConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    enabled: bool = Field(True, description="Map every surface the scan's depth frames see and keep the tying paths clear of it as of the other targets (the shipped YOLO misses the tree scene's lower limb, seen end-on, in 19 of 20 seeds; the planned path ran through it).")
+    enabled: bool = Field(True, description="Map every surface the scan's depth frames see and keep the tying paths clear of it as of the other targets, because the detector can miss an obstacle (a branch seen end-on) that a tying path would otherwise run through.")
     voxel_m: float = Field(0.04, gt=0.0, le=1.0, description="Edge of the map's voxels [m].")
     pixel_stride: int = Field(4, ge=1, le=64, description="Every this-many-th row and column of a depth frame is mapped [px].")
     min_frames: int = Field(3, ge=1, description="A voxel is an obstacle once seen in this many frames [frames].")

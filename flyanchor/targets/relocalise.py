@@ -44,10 +44,10 @@ class RelocaliseConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    enabled: bool = Field(True, description="Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it (four_frames seed 0, YOLO: anchor RMSE 2.8-3.6 cm, drift estimate within 1.3 cm of the truth after 245 s).")
+    enabled: bool = Field(True, description="Estimate CubiX's V-SLAM drift from targets seen again after the scan and correct camera fixes and CubiX's pose by it; on by default, because the drift grows through a mission and offsets every later camera fix from the targets mapped in the scan.")
     min_observability: float = Field(0.5, ge=0.0, le=4.0, description="Directions in which the map's targets constrain the drift less than this (eigenvalues of Σ (I − u uᵀ) over the targets' axes u) are not estimated: four bars all along y say nothing about y, and nearly parallel bars would amplify their small disagreements along it [-].")
     drift_density_m_per_sqrt_s: float = Field(0.002, gt=0.0, le=1.0, description="Random-walk density of the V-SLAM position drift per axis [m/√s] (the simulated T265's: 0.002).")
-    meas_sigma_m: float = Field(0.01, gt=0.0, le=1.0, description="1σ noise of a re-observed target's position across its axis [m] (scan observations scatter by ≈ 5-10 mm).")
+    meas_sigma_m: float = Field(0.01, gt=0.0, le=1.0, description="1σ noise of a re-observed target's position across its axis [m] (about the scatter of the scan's own observations of a target).")
     gate_distance_m: float = Field(0.15, gt=0.0, le=2.0, description="An observation is associated with a map target whose axis line passes within this of it [m] ...")
     gate_axis_deg: float = Field(20.0, gt=0.0, le=90.0, description="... and whose axis is within this of the observation's [deg].")
     gate_chi2: float = Field(13.8, gt=0.0, description="Innovations with a squared Mahalanobis distance above this (2 degrees of freedom; 13.8 ≈ p 0.001) are rejected [-].")
