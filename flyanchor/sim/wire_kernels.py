@@ -22,6 +22,8 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
+from flyanchor.numeric_kernels import pairwise_sum as _pairwise_sum
+
 
 @njit(cache=True, nogil=True)
 def _thomas(lower: NDArray[np.float64], diag: NDArray[np.float64], upper: NDArray[np.float64],
@@ -705,79 +707,6 @@ def _interp_sorted(xv: float, xp: NDArray[np.float64], fp: NDArray[np.float64]) 
         return fp[j]
     slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
     return slope * (xv - xp[j]) + fp[j]
-
-
-@njit(cache=True, nogil=True)
-def _block_sum(a: NDArray[np.float64], lo: int, n: int) -> float:
-    """Σ a[lo : lo + n], n ≤ 128, as numpy sums such a block: one by one below 8 terms, else eight
-    running sums combined pairwise, then the remainder."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    end = n - n % 8
-    while i < end:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True, nogil=True)
-def _pairwise_sum(a: NDArray[np.float64]) -> float:
-    """Σ a (n,) in the order of numpy's ``sum`` of a contiguous float64 array: blocks of ≤ 128 terms
-    (:func:`_block_sum`); a longer range is cut in two at half its length rounded down to a multiple
-    of 8, and the sums of the halves are added. Iterative (an explicit stack), since numba's cache
-    cannot reload recursive functions."""
-    n = a.shape[0]
-    if n <= 128:
-        return _block_sum(a, 0, n)
-    depth = 64  # ranges halve at each level: 64 levels hold any array
-    lo_s = np.empty(depth, dtype=np.int64)
-    n_s = np.empty(depth, dtype=np.int64)
-    state = np.empty(depth, dtype=np.int64)  # 0: left half next, 1: right half next, 2: add them
-    vals = np.empty(depth + 1)
-    lo_s[0], n_s[0], state[0] = 0, n, 0
-    sp = 1
-    nv = 0
-    while sp > 0:
-        t = sp - 1
-        lo, m = lo_s[t], n_s[t]
-        if m <= 128:
-            vals[nv] = _block_sum(a, lo, m)
-            nv += 1
-            sp -= 1
-            continue
-        m2 = m // 2
-        m2 -= m2 % 8
-        if state[t] == 0:
-            state[t] = 1
-            lo_s[sp], n_s[sp], state[sp] = lo, m2, 0
-            sp += 1
-        elif state[t] == 1:
-            state[t] = 2
-            lo_s[sp], n_s[sp], state[sp] = lo + m2, m - m2, 0
-            sp += 1
-        else:
-            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
-            nv -= 1
-            sp -= 1
-    return vals[0]
 
 
 @njit(cache=True, nogil=True)
